@@ -1,0 +1,254 @@
+"""Map-layer speed: steps/s per fusion strategy and ratios measured in the same run.
+
+For each strategy (moving average, Bayesian, Dirichlet) at G = 2001, L = 101, C = 14, one
+thread (numpy/scipy single-threaded kernels, ``torch.set_num_threads(1)``):
+
+* ms per :meth:`GlobalRegionMap.integrate` step (validation + warp + fusion), steps/s;
+* ratio to a full-map registration done the OccupancyAnticipation way (paste the ego map into
+  a G x G canvas, ``affine_grid`` + ``grid_sample`` over the whole map, moving average over
+  the whole map; torch, measured here);
+* ratio of the step time at G = 4001 to G = 2001 (only the window is touched: ~1);
+* ratio to a plain copy of the window's state bytes (the physical floor).
+
+Timing protocol: CPU time of this (single-threaded) process, ``time.process_time``, so that
+waiting for a core on a shared machine does not count; a warm-up pass over the trajectory
+(touches the pages), then ``--passes`` timed passes; the reported time per step is the best
+pass's mean (least disturbed by other processes).
+
+Run: ``.venv/bin/python benchmarks/fusion.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+
+from semreg._io import atomic_write_json
+from semreg.maps import GlobalRegionMap, compute_warp
+
+FUSIONS = ("moving_average", "bayesian", "dirichlet")
+
+
+@dataclass
+class Row:
+    fusion: str
+    ms_per_step: float
+    steps_per_s: float
+    registration_ms: float
+    speedup_vs_full_map: float
+    ratio_large_to_default: float
+    ratio_to_memcpy: float
+
+
+def make_egos(rng: np.random.Generator, n: int, num_classes: int, size: int) -> list[NDArray]:
+    """``n`` plausible ego maps: a forward cone explored, softmax region channels."""
+    rows, cols = np.mgrid[0:size, 0:size]
+    fwd = (size - 1 - rows).astype(np.float64)
+    left = (size // 2 - cols).astype(np.float64)
+    cone = (np.abs(left) <= fwd * math.tan(math.radians(45))) & (np.hypot(fwd, left) < size - 1)
+    out = []
+    for _ in range(n):
+        ego = np.zeros((2 + num_classes, size, size), np.float32)
+        ego[1] = cone * rng.uniform(0.6, 1.0, (size, size))
+        ego[0] = cone * (rng.random((size, size)) < 0.1)
+        logits = rng.normal(0.0, 2.0, (num_classes, size, size))
+        p = np.exp(logits - logits.max(axis=0))
+        ego[2:] = p / p.sum(axis=0)
+        ego[2:] /= ego[2:].sum(axis=0)
+        out.append(ego)
+    return out
+
+
+def make_trajectory(rng: np.random.Generator, n: int) -> list[NDArray[np.float64]]:
+    """A random walk of the seed's actions (0.25 m forward, ±10° turns) from the origin."""
+    poses = [np.zeros(3)]
+    for _ in range(n - 1):
+        x, y, t = (float(v) for v in poses[-1])
+        a = rng.choice(3, p=[0.6, 0.2, 0.2])
+        if a == 0:
+            x, y = x + 0.25 * math.cos(t), y + 0.25 * math.sin(t)
+        else:
+            t = math.remainder(t + (1 if a == 1 else -1) * math.radians(10), 2 * math.pi)
+        poses.append(np.array([x, y, t]))
+    return poses
+
+
+def best_pass_ms(steps: dict[str, Callable[[int], None]], n: int, passes: int) -> dict[str, float]:
+    """Warm each step function up over ``n`` steps, then time ``passes`` passes of each,
+    interleaved (so all see the same machine load); the best pass's mean ms per step."""
+    for step in steps.values():
+        for k in range(n):
+            step(k)
+    best = dict.fromkeys(steps, math.inf)
+    for _ in range(passes):
+        for name, step in steps.items():
+            t0 = time.process_time()
+            for k in range(n):
+                step(k)
+            best[name] = min(best[name], (time.process_time() - t0) / n)
+    return {name: v * 1e3 for name, v in best.items()}
+
+
+def map_step(fusion: str, size: int, egos: list, poses: list) -> Callable[[int], None]:
+    """One :meth:`GlobalRegionMap.integrate` per call."""
+    gmap = GlobalRegionMap(size=size, num_classes=egos[0].shape[0] - 2, fusion=fusion)
+
+    def step(k: int) -> None:
+        gmap.integrate(egos[k % len(egos)], poses[k])
+
+    return step
+
+
+def registration_step(size: int, egos: list, poses: list) -> Callable[[int], None]:
+    """Window + warp + bilinear of all channels + normalised probabilities, no fusion."""
+    gmap = GlobalRegionMap(size=size, num_classes=egos[0].shape[0] - 2)
+
+    def step(k: int) -> None:
+        warp = compute_warp(poses[k], gmap.frame, egos[0].shape[1])
+        warp.apply(egos[k % len(egos)]).probs  # noqa: B018  (forces the lazy normalisation)
+
+    return step
+
+
+def memcpy_step(fusion: str, size: int, egos: list, poses: list) -> Callable[[int], None]:
+    """Copy the window's bytes of every state array (what one step must at least touch)."""
+    gmap = GlobalRegionMap(size=size, num_classes=egos[0].shape[0] - 2, fusion=fusion)
+    arrays = list(gmap.state_arrays().values())
+    windows = [gmap.window_for(p) for p in poses]
+    hmax = max(w.shape[0] for w in windows)
+    wmax = max(w.shape[1] for w in windows)
+    bufs = [np.empty((*a.shape[:-2], hmax, wmax), a.dtype) for a in arrays]
+
+    def step(k: int) -> None:
+        win = windows[k]
+        h, w = win.shape
+        rs, cs = win.slices
+        for a, b in zip(arrays, bufs, strict=True):
+            np.copyto(b[..., :h, :w], a[..., rs, cs])
+
+    return step
+
+
+def time_full_map(size: int, ego: NDArray, pose: NDArray, reps: int) -> float:
+    """OccupancyAnticipation-style registration + moving average over the whole G x G map."""
+    k, ego_size, _ = ego.shape
+    res = 0.05
+    beta = 0.9
+    global_map = torch.zeros(1, k, size, size)
+    ego_t = torch.from_numpy(ego)[None]
+
+    def step() -> None:
+        # Paste the ego map into a G x G canvas, agent at the canvas centre.
+        canvas = torch.zeros(1, k, size, size)
+        c = size // 2
+        canvas[:, :, c - ego_size + 1 : c + 1, c - ego_size // 2 : c + ego_size // 2 + 1] = ego_t
+        # Rotate by θ and translate by the pose (normalised coordinates), one grid_sample.
+        theta = float(pose[2]) - math.pi / 2
+        cos, sin = math.cos(theta), math.sin(theta)
+        tx = -float(pose[0]) / (res * size / 2)
+        ty = float(pose[1]) / (res * size / 2)
+        mat = torch.tensor([[[cos, -sin, tx], [sin, cos, ty]]], dtype=torch.float32)
+        grid = F.affine_grid(mat, [1, k, size, size], align_corners=False)
+        reg = F.grid_sample(canvas, grid, mode="bilinear", align_corners=False)
+        # OccupancyAnticipation's moving-average aggregation over the whole map.
+        unexplored = (reg[:, 1:2] <= 0.5).float()
+        unfilled = (global_map[:, 1:2] == 0).float()
+        mixed = reg * (1 - beta) + global_map * beta
+        global_map.copy_(
+            global_map * unexplored
+            + mixed * (1 - unexplored) * (1 - unfilled)
+            + reg * (1 - unexplored) * unfilled
+        )
+
+    step()
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.process_time()
+        step()
+        best = min(best, time.process_time() - t0)
+    return best * 1e3
+
+
+def main(argv: Sequence[str] | None = None) -> list[Row]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small maps, few steps (CI)")
+    parser.add_argument("--steps", type=int, default=None, help="trajectory length")
+    parser.add_argument("--passes", type=int, default=5, help="timed passes (best is kept)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    num_classes, ego_size = 14, 101
+    if args.quick:
+        size, large, steps, passes, reps = 501, 1001, args.steps or 12, 1, 1
+    else:
+        size, large, steps, passes, reps = 2001, 4001, args.steps or 60, args.passes, 3
+    rng = np.random.default_rng(args.seed)
+    egos = make_egos(rng, 4, num_classes, ego_size)
+    poses = make_trajectory(rng, steps)
+
+    full_ms = time_full_map(size, egos[0], poses[-1], reps)
+    reg_ms = best_pass_ms({"reg": registration_step(size, egos, poses)}, steps, passes)["reg"]
+    rows = []
+    for fusion in FUSIONS:
+        times = best_pass_ms(
+            {
+                "default": map_step(fusion, size, egos, poses),
+                "large": map_step(fusion, large, egos, poses),
+                "memcpy": memcpy_step(fusion, size, egos, poses),
+            },
+            steps,
+            passes,
+        )
+        ms, ms_large, copy_ms = times["default"], times["large"], times["memcpy"]
+        rows.append(
+            Row(
+                fusion=fusion,
+                ms_per_step=ms,
+                steps_per_s=1e3 / ms,
+                registration_ms=reg_ms,
+                speedup_vs_full_map=full_ms / ms,
+                ratio_large_to_default=ms_large / ms,
+                ratio_to_memcpy=ms / copy_ms,
+            )
+        )
+    print(
+        f"G={size} (large G={large}), L={ego_size}, C={num_classes}, {steps} steps x {passes} "
+        f"passes, 1 thread, seed {args.seed}"
+    )
+    print(f"full-map affine_grid + grid_sample + moving average (OA way): {full_ms:.1f} ms/step")
+    print(f"window registration only (warp + bilinear + normalise): {reg_ms:.3f} ms/step")
+    header = (
+        f"{'fusion':<16}{'ms/step':>9}{'steps/s':>9}{'x faster than full map':>24}"
+        f"{f'G{large}/G{size}':>13}{'x memcpy':>10}"
+    )
+    print(header)
+    for r in rows:
+        print(
+            f"{r.fusion:<16}{r.ms_per_step:>9.3f}{r.steps_per_s:>9.0f}"
+            f"{r.speedup_vs_full_map:>24.0f}{r.ratio_large_to_default:>13.2f}"
+            f"{r.ratio_to_memcpy:>10.1f}"
+        )
+    if args.json:
+        atomic_write_json(
+            args.json,
+            {
+                "size": size,
+                "large": large,
+                "full_map_ms": full_ms,
+                "rows": [asdict(r) for r in rows],
+            },
+        )
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,311 @@
+"""Map files: a versioned single-file ``.npz``, ROS map_server PGM + YAML, PNG with legend.
+
+``.npz`` layout (format ``semreg.global_map``, :data:`FORMAT_VERSION`), written atomically
+through :mod:`semreg._io`, read with ``allow_pickle=False``:
+
+* ``format_version`` int64 scalar; ``meta`` a JSON string: size, resolution, centre, origin
+  ``(x0, y0)`` (world metres of the centre of cell (0, 0)), labels, ego size, explored
+  threshold, fusion name + parameters, occupancy parameters, keyframe flag, step count;
+* ``labels`` the label names (unicode array);
+* ``fusion__<name>`` / ``occupancy__<name>`` the state arrays (raw dtypes: bit-exact);
+* ``keyframes__ids | __ego_maps | __poses`` when keyframes are kept.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from semreg._io import atomic_path, atomic_savez, atomic_write_bytes
+from semreg.errors import FormatError, MapError, SemregError
+from semreg.geometry import GridFrame
+from semreg.labels import LABEL_COLORS, LABELS, NO_LABEL_COLOR
+from semreg.maps.keyframes import KeyframeStore
+from semreg.maps.registration import Window
+
+if TYPE_CHECKING:
+    from semreg.maps.global_map import GlobalRegionMap
+
+FORMAT_NAME = "semreg.global_map"
+FORMAT_VERSION = 1
+
+#: ROS map_server trinary values and thresholds (``negate: 0``; p = (255 - v) / 255).
+PGM_OCCUPIED, PGM_FREE, PGM_UNKNOWN = 0, 254, 205
+OCCUPIED_THRESH, FREE_THRESH = 0.65, 0.196
+
+
+# ------------------------------------------------------------------------------------- npz
+def save_map(gmap: GlobalRegionMap, path: str | os.PathLike[str], compress: bool = True) -> None:
+    """Write ``gmap`` to ``path`` (one ``.npz`` file, atomically; the suffix is not changed)."""
+    frame = gmap.frame
+    meta: dict[str, Any] = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "size": frame.rows,
+        "resolution": frame.resolution,
+        "center": list(gmap.center),
+        "origin": [frame.x0, frame.y0],
+        "labels": list(gmap.labels),
+        "num_classes": gmap.num_classes,
+        "ego_size": gmap.ego_size,
+        "explored_threshold": gmap.explored_threshold,
+        "fusion": {"name": gmap.fusion.name, "params": gmap.fusion.params()},
+        "occupancy": gmap.occupancy_layer.params(),
+        "keep_keyframes": gmap.keep_keyframes,
+        "num_integrated": gmap.num_integrated,
+    }
+    arrays: dict[str, Any] = {
+        "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+        "meta": np.array(json.dumps(meta, sort_keys=True)),
+        "labels": np.array(list(gmap.labels)),
+    }
+    for key, arr in gmap.state_arrays().items():
+        arrays[key.replace("/", "__")] = arr
+    if gmap.keep_keyframes:
+        for key, arr in gmap.keyframes.to_arrays().items():
+            arrays[f"keyframes__{key}"] = arr
+    atomic_savez(path, compress=compress, **arrays)
+
+
+def load_map(
+    path: str | os.PathLike[str], expected_labels: Sequence[str] | None = LABELS
+) -> GlobalRegionMap:
+    """Read a map written by :func:`save_map`.
+
+    Args:
+        path: the ``.npz`` file.
+        expected_labels: the label set the caller works with (default semreg's); a file with
+            another set is refused. None accepts the file's labels.
+
+    Raises:
+        FormatError: unreadable/corrupt file, another format or version, another label set,
+            or inconsistent contents.
+    """
+    from semreg.maps.global_map import GlobalRegionMap
+
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as data:
+            files = {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise FormatError(f"cannot read map file {p}: {exc}") from exc
+    if "format_version" not in files or "meta" not in files:
+        raise FormatError(f"{p} is not a semreg map file (no format_version/meta)")
+    try:
+        version = int(files["format_version"])
+    except (TypeError, ValueError) as exc:
+        raise FormatError(f"{p}: unreadable format_version") from exc
+    if version != FORMAT_VERSION:
+        raise FormatError(
+            f"{p} has map format version {version}, this reader needs {FORMAT_VERSION}"
+        )
+    try:
+        meta = json.loads(str(files["meta"]))
+    except json.JSONDecodeError as exc:
+        raise FormatError(f"{p}: corrupt metadata") from exc
+    if meta.get("format") != FORMAT_NAME or meta.get("format_version") != FORMAT_VERSION:
+        raise FormatError(f"{p} is not a {FORMAT_NAME} v{FORMAT_VERSION} file")
+    labels = tuple(str(v) for v in files.get("labels", np.array([])))
+    if labels != tuple(meta.get("labels", ())):
+        raise FormatError(f"{p}: label arrays disagree with the metadata")
+    if expected_labels is not None and labels != tuple(expected_labels):
+        raise FormatError(
+            f"{p} was written with labels {labels}, expected {tuple(expected_labels)}"
+        )
+    try:
+        fusion_params = dict(meta["fusion"]["params"])
+        occ_params = dict(meta["occupancy"])
+        mode = occ_params.pop("mode")
+        gmap = GlobalRegionMap(
+            size=int(meta["size"]),
+            resolution=float(meta["resolution"]),
+            num_classes=int(meta["num_classes"]),
+            fusion=str(meta["fusion"]["name"]),
+            center=(float(meta["center"][0]), float(meta["center"][1])),
+            occupancy=mode,
+            keep_keyframes=bool(meta["keep_keyframes"]),
+            ego_size=int(meta["ego_size"]),
+            explored_threshold=float(meta["explored_threshold"]),
+            fusion_params=fusion_params,
+            occupancy_params=occ_params,
+            labels=labels,
+        )
+        if [gmap.frame.x0, gmap.frame.y0] != list(meta["origin"]):
+            raise FormatError(f"{p}: origin {meta['origin']} disagrees with size/centre")
+        fusion_state = _prefixed(files, "fusion__")
+        occ_state = _prefixed(files, "occupancy__")
+        gmap.fusion.load_state(fusion_state)
+        gmap.occupancy_layer.load_state(occ_state)
+        for key, arr in gmap.state_arrays().items():
+            if tuple(arr.shape[-2:]) != gmap.shape:
+                raise FormatError(f"{p}: state {key} {arr.shape} does not match the map size")
+        if gmap.keep_keyframes:
+            gmap.keyframes = KeyframeStore.from_arrays(
+                files["keyframes__ids"], files["keyframes__ego_maps"], files["keyframes__poses"]
+            )
+        gmap.num_integrated = int(meta["num_integrated"])
+    except FormatError:
+        raise
+    except (KeyError, TypeError, ValueError, SemregError) as exc:
+        raise FormatError(f"{p}: inconsistent map file: {exc}") from exc
+    return gmap
+
+
+def _prefixed(files: dict[str, NDArray[Any]], prefix: str) -> dict[str, NDArray[Any]]:
+    return {k[len(prefix) :]: v for k, v in files.items() if k.startswith(prefix)}
+
+
+# ------------------------------------------------------------------------------ ROS PGM/YAML
+def explored_window(gmap: GlobalRegionMap, margin: int = 5) -> Window:
+    """Bounding box of the explored cells grown by ``margin`` (the whole map if none)."""
+    mask = gmap.explored(None) > 0.0
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return Window(0, gmap.frame.rows, 0, gmap.frame.cols)
+    return Window(
+        max(int(rows[0]) - margin, 0),
+        min(int(rows[-1]) + 1 + margin, gmap.frame.rows),
+        max(int(cols[0]) - margin, 0),
+        min(int(cols[-1]) + 1 + margin, gmap.frame.cols),
+    )
+
+
+def occupancy_to_pgm_values(
+    occupancy: NDArray[np.float32], explored: NDArray[np.bool_]
+) -> NDArray[np.uint8]:
+    """Trinary map_server values: occupied (p ≥ 0.65) 0, free (p ≤ 0.196) 254, else 205."""
+    out = np.full(occupancy.shape, PGM_UNKNOWN, dtype=np.uint8)
+    out[explored & (occupancy <= FREE_THRESH)] = PGM_FREE
+    out[explored & (occupancy >= OCCUPIED_THRESH)] = PGM_OCCUPIED
+    return out
+
+
+def export_ros_map(
+    gmap: GlobalRegionMap, path: str | os.PathLike[str], window: Window | None = None
+) -> tuple[Path, Path]:
+    """Write the occupancy grid as a ROS map_server pair ``<stem>.pgm`` + ``<stem>.yaml``.
+
+    ``path`` is the stem or either file's name. Unexplored cells (explored probability below
+    the map's threshold) are unknown (205), ``window`` defaults to the explored bounding box.
+    The YAML ``origin`` is the world pose of the lower-left corner of the lower-left pixel.
+    Returns ``(pgm_path, yaml_path)``.
+    """
+    stem = Path(path)
+    if stem.suffix in (".pgm", ".yaml"):
+        stem = stem.with_suffix("")
+    pgm_path, yaml_path = stem.with_suffix(".pgm"), stem.with_suffix(".yaml")
+    win = explored_window(gmap) if window is None else window
+    explored = gmap.explored(win) >= gmap.explored_threshold
+    values = occupancy_to_pgm_values(gmap.occupancy(win), explored)
+    h, w = values.shape
+    res = gmap.resolution
+    x0 = gmap.frame.x0 + win.c0 * res - res / 2.0
+    y0 = gmap.frame.y0 - (win.r1 - 1) * res - res / 2.0
+    header = f"P5\n{w} {h}\n255\n".encode("ascii")
+    atomic_write_bytes(pgm_path, header + values.tobytes())
+    yaml = (
+        f"image: {pgm_path.name}\n"
+        "mode: trinary\n"
+        f"resolution: {res!r}\n"
+        f"origin: [{x0!r}, {y0!r}, 0.0]\n"
+        "negate: 0\n"
+        f"occupied_thresh: {OCCUPIED_THRESH}\n"
+        f"free_thresh: {FREE_THRESH}\n"
+    )
+    atomic_write_bytes(yaml_path, yaml.encode("ascii"))
+    return pgm_path, yaml_path
+
+
+def read_ros_map(yaml_path: str | os.PathLike[str]) -> tuple[NDArray[np.int8], GridFrame]:
+    """Read a map_server pair: ``(H, W)`` int8 (100 occupied, 0 free, -1 unknown) and the
+    :class:`GridFrame` of its cell centres. Only what :func:`export_ros_map` writes."""
+    yp = Path(yaml_path)
+    try:
+        fields: dict[str, str] = {}
+        for line in yp.read_text().splitlines():
+            if ":" in line:
+                key, value = line.split(":", 1)
+                fields[key.strip()] = value.strip()
+        res = float(fields["resolution"])
+        origin = [float(v) for v in fields["origin"].strip("[]").split(",")]
+        raw = (yp.parent / fields["image"]).read_bytes()
+        parts = raw.split(b"\n", 3)
+        if parts[0] != b"P5" or parts[2] != b"255":
+            raise FormatError(f"{yp}: only binary 8-bit PGM is supported")
+        w, h = (int(v) for v in parts[1].split())
+        values = np.frombuffer(parts[3], dtype=np.uint8, count=w * h).reshape(h, w)
+        negate = int(fields.get("negate", "0"))
+        occ_t, free_t = float(fields["occupied_thresh"]), float(fields["free_thresh"])
+    except (OSError, KeyError, ValueError, IndexError) as exc:
+        raise FormatError(f"cannot read ROS map {yp}: {exc}") from exc
+    p = values.astype(np.float64) / 255.0 if negate else (255.0 - values) / 255.0
+    out = np.full((h, w), -1, dtype=np.int8)
+    out[p > occ_t] = 100
+    out[p < free_t] = 0
+    frame = GridFrame(h, w, res, origin[0] + res / 2.0, origin[1] + (h - 1) * res + res / 2.0)
+    return out, frame
+
+
+# ------------------------------------------------------------------------------------- PNG
+def region_image(
+    gmap: GlobalRegionMap, window: Window | None = None, show_occupancy: bool = True
+) -> NDArray[np.uint8]:
+    """``(H, W, 3)`` uint8 label colours of the argmax (white unexplored), occupied cells
+    (occupancy ≥ 0.65, explored) drawn dark grey when ``show_occupancy``."""
+    win = explored_window(gmap) if window is None else window
+    rgb = gmap.to_rgb(win)
+    if show_occupancy:
+        explored = gmap.explored(win) >= gmap.explored_threshold
+        rgb[explored & (gmap.occupancy(win) >= OCCUPIED_THRESH)] = (40, 40, 40)
+    return rgb
+
+
+def export_region_png(
+    gmap: GlobalRegionMap,
+    path: str | os.PathLike[str],
+    window: Window | None = None,
+    scale: int = 2,
+    legend: bool = True,
+    show_occupancy: bool = True,
+) -> Path:
+    """Write the region map as a PNG (label colours, a legend of the labels on the right).
+
+    ``window`` defaults to the explored bounding box; ``scale`` repeats each cell (int ≥ 1).
+    """
+    from PIL import Image, ImageDraw, ImageFont
+
+    if isinstance(scale, bool) or not isinstance(scale, int) or scale < 1:
+        raise MapError(f"scale must be an int >= 1, got {scale!r}")
+    rgb = region_image(gmap, window, show_occupancy)
+    rgb = np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1)
+    img = Image.fromarray(rgb, mode="RGB")
+    if legend:
+        font = ImageFont.load_default()
+        row_h = 14
+        names = [*gmap.labels, "unexplored"]
+        colors = [tuple(int(v) for v in c) for c in LABEL_COLORS] + [
+            tuple(int(v) for v in NO_LABEL_COLOR)
+        ]
+        panel_w = 130
+        height = max(img.height, row_h * len(names) + 8)
+        canvas = Image.new("RGB", (img.width + panel_w, height), (255, 255, 255))
+        canvas.paste(img, (0, 0))
+        draw = ImageDraw.Draw(canvas)
+        for k, (name, color) in enumerate(zip(names, colors, strict=True)):
+            y = 4 + k * row_h
+            x = img.width + 6
+            draw.rectangle([x, y, x + 10, y + 10], fill=color, outline=(0, 0, 0))
+            draw.text((x + 16, y - 1), name, fill=(0, 0, 0), font=font)
+        img = canvas
+    out = Path(path)
+    with atomic_path(out) as tmp:
+        img.save(tmp, format="PNG")
+    return out
