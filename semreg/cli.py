@@ -21,7 +21,9 @@ app = typer.Typer(
 )
 
 # Explicit registry of sub-apps: (module, attribute, command name).
-_SUBAPPS: list[tuple[str, str, str]] = []
+_SUBAPPS: list[tuple[str, str, str]] = [
+    ("semreg.sim.cli", "app", "sim"),
+]
 # Explicit registry of top-level commands: (module, function, command name).
 _COMMANDS: list[tuple[str, str, str]] = []
 
