@@ -23,6 +23,7 @@ app = typer.Typer(
 # Explicit registry of sub-apps: (module, attribute, command name).
 _SUBAPPS: list[tuple[str, str, str]] = [
     ("semreg.sim.cli", "app", "sim"),
+    ("semreg.data.cli", "app", "dataset"),
 ]
 # Explicit registry of top-level commands: (module, function, command name).
 _COMMANDS: list[tuple[str, str, str]] = []

@@ -1,0 +1,97 @@
+"""Coverage benchmark: hierarchical frontier explorer vs random walk in procedural houses.
+
+Coverage = fraction of a house's navigable cells on which a floor point of some depth image
+fell (true pose; :class:`semreg.explore.coverage.CoverageTracker`), after 500 and 1000 steps,
+mean over houses, both agents from the same start pose in the same run. Also reports the
+explorer's mean time per ``act`` call.
+
+    .venv/bin/python benchmarks/explore.py            # 20 houses, 1000 steps, 128² images
+    .venv/bin/python benchmarks/explore.py --quick    # 3 houses, 300 steps
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def run_agent(
+    house_seed: int, agent_name: str, steps: int, checkpoints: Sequence[int], image_size: int
+) -> tuple[dict[int, float], float]:
+    """Coverage at each checkpoint and mean act() seconds of one agent in one house."""
+    from semreg.explore import Explorer, ExplorerConfig, RandomWalk
+    from semreg.explore.coverage import CoverageTracker
+    from semreg.sim import Env, EnvConfig, generate_house
+
+    house = generate_house(house_seed)
+    env = Env(house, EnvConfig(width=image_size, height=image_size), seed=house_seed)
+    obs = env.reset()
+    agent: Explorer | RandomWalk
+    if agent_name == "explorer":
+        agent = Explorer(ExplorerConfig(max_steps=steps), env.intrinsics, seed=house_seed)
+    else:
+        agent = RandomWalk(max_steps=steps, seed=house_seed)
+    agent.reset(obs["pose"])
+    cov = CoverageTracker(house.frame, house.navigable_grid, env.intrinsics, stride=2)
+    cov.update(obs["depth"], obs["pose"])
+    out: dict[int, float] = {}
+    t_act = 0.0
+    n_act = 0
+    for step in range(1, steps + 1):
+        if not agent.done:
+            # the agent sees depth + bump flag, and gets the (here noise-free) pose estimate
+            t0 = time.perf_counter()
+            action = agent.act({"depth": obs["depth"], "collided": obs["collided"]}, obs["pose"])
+            t_act += time.perf_counter() - t0
+            n_act += 1
+            obs = env.step(action)
+            cov.update(obs["depth"], obs["pose"])
+        if step in checkpoints:
+            out[step] = cov.fraction
+    return out, t_act / max(1, n_act)
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, dict[int, float]]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="3 houses, 300 steps")
+    p.add_argument("--houses", type=int, default=None, help="default 20 (3 with --quick)")
+    p.add_argument("--seed-start", type=int, default=5000, help="first house seed")
+    p.add_argument("--image-size", type=int, default=128)
+    args = p.parse_args(argv)
+    houses = args.houses if args.houses is not None else (3 if args.quick else 20)
+    checkpoints = (100, 300) if args.quick else (500, 1000)
+    steps = max(checkpoints)
+    res: dict[str, dict[int, list[float]]] = {
+        a: {c: [] for c in checkpoints} for a in ("explorer", "random")
+    }
+    act_s: list[float] = []
+    t0 = time.perf_counter()
+    for h in range(args.seed_start, args.seed_start + houses):
+        for name in ("explorer", "random"):
+            cov, dt = run_agent(h, name, steps, checkpoints, args.image_size)
+            for c in checkpoints:
+                res[name][c].append(cov[c])
+            if name == "explorer":
+                act_s.append(dt)
+    wall = time.perf_counter() - t0
+    means = {a: {c: float(np.mean(v)) for c, v in d.items()} for a, d in res.items()}
+    print(
+        f"coverage of navigable area, {houses} houses (seeds {args.seed_start}.."
+        f"{args.seed_start + houses - 1}), {args.image_size}² images"
+    )
+    print(f"{'steps':>6} | {'explorer':>9} | {'random':>9} | {'ratio':>6} | {'ours>rand':>9}")
+    for c in checkpoints:
+        e, r = np.array(res["explorer"][c]), np.array(res["random"][c])
+        print(
+            f"{c:>6} | {e.mean():9.3f} | {r.mean():9.3f} | {e.mean() / max(r.mean(), 1e-9):6.2f} | "
+            f"{int((e > r).sum()):>4}/{houses}"
+        )
+    print(f"explorer act(): {1000 * float(np.mean(act_s)):.2f} ms/step mean; total {wall:.1f} s")
+    return means
+
+
+if __name__ == "__main__":
+    main()
