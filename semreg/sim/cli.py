@@ -9,6 +9,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from semreg.errors import NoiseError
+from semreg.sim.noise import NoiseConfig
 from semreg.sim.showcase import run_showcase
 
 DEFAULT_OUT = Path("showcase")
@@ -19,6 +21,15 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
+
+
+def _check_noise(value: str) -> str:
+    """Refuse an unknown noise preset at parse time, naming the choices."""
+    try:
+        NoiseConfig.resolve(value)
+    except NoiseError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    return value
 
 
 @app.callback()
@@ -33,7 +44,9 @@ def show(
     steps: int = typer.Option(40, "--steps", min=1, max=10000, help="Steps of the random tour."),
     views: int = typer.Option(8, "--views", min=1, max=64, help="Frames in the view strip."),
     size: int = typer.Option(224, "--size", min=16, max=1024, help="Image width = height."),
-    noise: str = typer.Option("none", "--noise", help="none | actuation_only | seed_noisy."),
+    noise: str = typer.Option(
+        "none", "--noise", callback=_check_noise, help="none | actuation_only | seed_noisy."
+    ),
     ambiguity: float | None = typer.Option(
         None, "--ambiguity", min=0.0, max=1.0, help="Cue ambiguity (default: the library's)."
     ),

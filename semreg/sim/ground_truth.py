@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from semreg._io import atomic_path, atomic_savez
-from semreg.errors import FormatError
+from semreg.errors import FormatError, SimError
 from semreg.labels import LABEL_COLORS, LABELS, colorize
 from semreg.sim.house import SIM_VERSION, House
 
@@ -82,7 +82,13 @@ def save_region_map_png(
     """Write the top-down region map with a legend of the labels present as a PNG.
 
     ``trajectory`` (N, 3) world poses are drawn as a line if given.
+
+    Raises:
+        SimError: ``trajectory`` not a finite (N, 3) array (checked before anything is drawn).
     """
+    if trajectory is not None:
+        trajectory = _check_trajectory(trajectory)
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -118,3 +124,18 @@ def save_region_map_png(
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
     return dest
+
+
+def _check_trajectory(trajectory: object) -> NDArray[np.float64]:
+    """``trajectory`` as a finite (N, 3) float array, else SimError naming the problem."""
+    try:
+        t = np.asarray(trajectory, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SimError(
+            f"trajectory must be an (N, 3) array of world poses, got {type(trajectory).__name__}"
+        ) from None
+    if t.ndim != 2 or t.shape[1] != 3:
+        raise SimError(f"trajectory must be an (N, 3) array of world poses, got shape {t.shape}")
+    if not np.isfinite(t).all():
+        raise SimError("trajectory must be finite")
+    return t

@@ -157,8 +157,13 @@ class House:
     def world_to_cell(
         self, xy: ArrayLike
     ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
-        """(N, 2) world points → rows, cols (clipped into the grid) and an inside mask."""
-        rc = self.frame.world_to_cell(np.asarray(xy, dtype=np.float64).reshape(-1, 2))
+        """(N, 2) world points → rows, cols (clipped into the grid) and an inside mask.
+
+        Raises:
+            SimError: ``xy`` not numeric, not (N, 2)-shaped (a flat (2,) point is accepted) or
+                not finite.
+        """
+        rc = self.frame.world_to_cell(_world_points(xy))
         inside = self.frame.contains(rc)
         r = np.clip(rc[:, 0], 0, self.frame.rows - 1)
         c = np.clip(rc[:, 1], 0, self.frame.cols - 1)
@@ -189,8 +194,11 @@ class House:
         """Whether a disc of ``radius`` (default: the config's agent radius) centred at each of
         the (N, 2) points overlaps no occupied cell (walls, obstacles, outside the house)."""
         rad = self.config.agent_radius if radius is None else radius
-        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        return disc_free(self._blocked, self.frame, pts, rad)
+        if isinstance(rad, bool) or not isinstance(rad, int | float | np.floating | np.integer):
+            raise SimError(f"radius must be a positive number of metres, got {rad!r}")
+        if not (math.isfinite(rad) and rad > 0):
+            raise SimError(f"radius must be finite and > 0 m, got {rad}")
+        return disc_free(self._blocked, self.frame, _world_points(xy), float(rad))
 
     @property
     def _blocked(self) -> NDArray[np.bool_]:
@@ -222,6 +230,20 @@ class House:
 
 
 # ------------------------------------------------------------------------------------ helpers
+def _world_points(xy: ArrayLike) -> NDArray[np.float64]:
+    """Validate query points: (N, 2) finite world metres (a flat (2,) point is accepted)."""
+    try:
+        pts = np.asarray(xy, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SimError(f"points must be numeric (N, 2) world metres, got {xy!r}") from None
+    if pts.size % 2 or (pts.ndim > 1 and pts.shape[-1] != 2) or pts.ndim > 2:
+        raise SimError(f"points must have shape (N, 2) = (x, y), got {pts.shape}")
+    pts = pts.reshape(-1, 2)
+    if not np.isfinite(pts).all():
+        raise SimError("points must be finite (x, y) world metres; got NaN or inf")
+    return pts
+
+
 def disc_kernel(radius: float, res: float = MAP_RESOLUTION) -> NDArray[np.bool_]:
     """Cells whose square intersects a disc of ``radius`` centred on the centre cell."""
     n = math.ceil(radius / res + 0.5)

@@ -177,3 +177,37 @@ def test_bad_input() -> None:
         Env(h, EnvConfig(noise="very_noisy"))
     with pytest.raises(SimError, match="House"):
         Env("house", SMALL)  # type: ignore[arg-type]
+
+
+def test_agent_alias_and_more_bad_input() -> None:
+    from semreg.sim.agent import Agent
+
+    assert Agent is Env
+    h = house()
+    env = Agent(h, SMALL, seed=1)
+    obs = env.reset()
+    before, reported = env.pose, env.reported_pose
+    for bad in ((np.inf, 0.0, 0.0), (0.0, 0.0, np.nan), "abc", [[0.0, 0.0, 0.0]], ()):
+        with pytest.raises(SimError):
+            env.reset(bad)
+    for action in (None, "", "forwards", Action.FORWARD.value.upper() + "!"):
+        with pytest.raises(SimError, match="unknown action"):
+            env.step(action)  # type: ignore[arg-type]
+    # refused calls leave the state (true pose, reported pose, step count) untouched
+    np.testing.assert_array_equal(env.pose, before)
+    np.testing.assert_array_equal(env.reported_pose, reported)
+    assert env.steps == obs["step"] == 0
+    # image sizes: too small, too large, not an integer
+    for kw in ({"width": 4}, {"height": 0}, {"width": 4096}, {"width": 64.5}):
+        with pytest.raises(SimError, match=r"width|height"):
+            EnvConfig(**kw)
+    with pytest.raises(SimError, match="hfov"):
+        EnvConfig(hfov_deg=180.0)
+    with pytest.raises(SimError, match="camera_height"):
+        Env(h, EnvConfig(width=16, height=16, camera_height=h.ceiling_height + 1.0))
+    with pytest.raises(SemregError, match="controller"):
+        Env(h, EnvConfig(noise={"actuation": {"kind": "locobot", "controller": "pid"}}))
+    with pytest.raises(SemregError):
+        env.render((0.0, np.nan, 0.0))
+    with pytest.raises(SimError, match="seed"):
+        Env(h, SMALL, seed=np.random.RandomState(0))  # type: ignore[arg-type]

@@ -242,3 +242,21 @@ def test_label_ids_are_semreg_labels() -> None:
     h = house(1)
     for r in h.rooms:
         assert LABEL_TO_ID[r.name] == r.label
+
+
+def test_queries_refuse_bad_points_and_radius() -> None:
+    h = house(0)
+    inside = h.frame.cell_to_world(np.argwhere(h.navigable_grid)[:1])
+    assert h.is_free(inside[0]).shape == (1,)  # a flat (2,) point is one point
+    for bad in ([[np.nan, 0.0]], [[0.0, np.inf]], [[1.0]], [[1.0, 2.0, 3.0]], "ab", [[[0.0, 0.0]]]):
+        for query in (h.is_free, h.label_at, h.room_at):
+            with pytest.raises(SimError, match="points"):
+                query(bad)
+    for rad in (0.0, -0.1, np.nan, np.inf, True, "0.2"):
+        with pytest.raises(SimError, match="radius"):
+            h.is_free(inside, radius=rad)  # type: ignore[arg-type]
+    # a bigger disc is never freer than a smaller one
+    rng = np.random.default_rng(0)
+    pts = h.frame.cell_to_world(np.argwhere(h.room_grid >= 0)[rng.integers(0, 1000, 300)])
+    small, big = h.is_free(pts, radius=0.1), h.is_free(pts, radius=0.3)
+    assert not (big & ~small).any() and small.sum() > big.sum()

@@ -178,3 +178,41 @@ def test_bad_render_input() -> None:
         NumpyRenderer(house, intr, camera_height=5.0)
     with pytest.raises(SimError, match="intrinsics"):
         NumpyRenderer(house, (32, 32))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.7, -2.4])
+def test_rendered_depth_projects_onto_the_room_walls(theta: float) -> None:
+    """Render an empty room, project the depth top-down (semreg.geometry) and compare with the
+    room: occupied ego cells lie on the wall faces, explored cells inside the room."""
+    from semreg.geometry import base_to_world, ego_cell_to_base, project_depth_to_egocentric
+
+    house = box_room(60, 50)  # 3.0 m x 2.5 m: every wall within the 10 m depth range
+    intr = Intrinsics.from_hfov(96)
+    rect = house.rooms[0].rect
+    pose = ((rect[0] + rect[2]) / 2 - 0.2, (rect[1] + rect[3]) / 2 + 0.1, theta)
+    out = NumpyRenderer(house, intr, camera_height=1.25).render(pose)
+    ego = project_depth_to_egocentric(out.depth, intr, camera_height=1.25)
+    res = 0.05
+
+    def world(mask: np.ndarray) -> np.ndarray:
+        r, c = np.nonzero(mask)
+        f, lft = ego_cell_to_base(r, c, mask.shape[0], res)
+        return base_to_world(np.stack([f, lft, np.zeros_like(f)], 1), pose)[:, :2]
+
+    occ = world(ego[0] > 0)
+    assert len(occ) > 20
+    x0, y0, x1, y1 = rect
+    # distance of each occupied cell centre to the nearest wall face (the room's boundary)
+    to_face = np.minimum.reduce(
+        [
+            np.abs(occ[:, 0] - x0),
+            np.abs(occ[:, 0] - x1),
+            np.abs(occ[:, 1] - y0),
+            np.abs(occ[:, 1] - y1),
+        ]
+    )
+    assert to_face.max() <= 0.75 * res * math.sqrt(2) + 0.03  # cell rounding + face offset
+    seen = world((ego[1] > 0) & (ego[0] == 0))
+    margin = res
+    assert (seen[:, 0] > x0 - margin).all() and (seen[:, 0] < x1 + margin).all()
+    assert (seen[:, 1] > y0 - margin).all() and (seen[:, 1] < y1 + margin).all()

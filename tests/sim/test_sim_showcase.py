@@ -15,7 +15,12 @@ from typer.testing import CliRunner
 from semreg.errors import FormatError, SimError
 from semreg.sim import generate_house
 from semreg.sim.cli import app
-from semreg.sim.ground_truth import load_ground_truth, region_map_rgb, save_ground_truth
+from semreg.sim.ground_truth import (
+    load_ground_truth,
+    region_map_rgb,
+    save_ground_truth,
+    save_region_map_png,
+)
 from semreg.sim.showcase import run_showcase
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -104,3 +109,50 @@ def test_cue_probe_smoke() -> None:
     assert r.n_train > 0 and r.n_test > 0
     with pytest.raises(SimError, match="ambiguity"):
         probe(1.5)
+
+
+def test_cli_bad_arguments_name_the_problem(tmp_path: Path) -> None:
+    runner = CliRunner()
+    out = str(tmp_path / "o")
+    cases = [
+        (["show", "--seed", "abc"], "--seed"),
+        (["show", "--seed", "1.5"], "--seed"),
+        (["show", "--size", "5", "--out", out], "--size"),
+        (["show", "--steps", "0", "--out", out], "--steps"),
+        (["show", "--ambiguity", "2", "--out", out], "--ambiguity"),
+        (["show", "--noise", "bogus", "--out", out], "unknown noise preset"),
+        (["show", "--bogus-flag"], "--bogus-flag"),
+    ]
+    for args, needle in cases:
+        res = runner.invoke(app, args)
+        assert res.exit_code == 2, (args, res.output)
+        assert needle in res.output, (args, res.output)
+        assert "Traceback" not in res.output
+        assert res.exception is None or isinstance(res.exception, SystemExit), args
+    assert not (tmp_path / "o").exists()  # nothing written for a refused command
+
+
+def test_entry_point_bad_argument_is_a_message_not_a_traceback(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`semreg sim show --seed abc` through the installed entry point (semreg.cli.main)."""
+    from semreg.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["semreg", "sim", "show", "--seed", "abc"])
+    with pytest.raises(SystemExit) as exc:
+        main()
+    err = capsys.readouterr()
+    assert exc.value.code == 2
+    assert "--seed" in err.err + err.out and "Traceback" not in err.err + err.out
+
+
+def test_region_map_png_and_bad_trajectory(tmp_path: Path) -> None:
+    h = generate_house(4)
+    p = save_region_map_png(h, tmp_path / "map.png", trajectory=np.zeros((3, 3)))
+    with Image.open(p) as im:
+        assert im.size[0] > 100 and im.size[1] > 100
+    for bad in (np.zeros((3, 2)), np.full((2, 3), np.nan), "abc"):
+        dest = tmp_path / "bad.png"
+        with pytest.raises(SimError, match="trajectory"):
+            save_region_map_png(h, dest, trajectory=bad)  # type: ignore[arg-type]
+        assert not dest.exists()
