@@ -107,6 +107,10 @@ class BaseFusion(abc.ABC):
 
     name: str = ""
     margin: int = 0
+    #: True when an update leaves every cell with visibility weight 0 bit-for-bit unchanged
+    #: (and ``margin == 0``): the map may then hand the strategy only the bounding box of the
+    #: cells with weight > 0 (:func:`~semreg.maps.registration.crop_evidence`).
+    zero_weight_noop: bool = False
 
     def __init__(self, num_classes: int) -> None:
         if not isinstance(num_classes, int | np.integer) or int(num_classes) < 2:

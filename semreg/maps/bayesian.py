@@ -42,6 +42,7 @@ class BayesianFusion(BaseFusion):
     """
 
     name = Fusion.BAYESIAN.value
+    zero_weight_noop = True  # zero weight: zero gain / zero log-likelihood / zero counts
 
     def __init__(
         self,

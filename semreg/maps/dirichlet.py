@@ -53,6 +53,7 @@ class DirichletFusion(BaseFusion):
     """
 
     name = Fusion.DIRICHLET.value
+    zero_weight_noop = True  # zero weight: zero gain / zero log-likelihood / zero counts
 
     def __init__(
         self,

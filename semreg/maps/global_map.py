@@ -34,6 +34,7 @@ from semreg.maps.registration import (
     Window,
     check_window,
     compute_warp,
+    crop_evidence,
     ego_support_window,
     validate_ego_map,
     validate_pose,
@@ -203,7 +204,12 @@ class GlobalRegionMap:
     def _apply(warp: Warp, ego: F32, occupancy: OccupancyLayer, fusion: FusionStrategy) -> None:
         evidence = warp.apply(ego)
         occupancy.integrate(warp.window, evidence)
-        fusion.integrate(warp.window, evidence, validate=False)
+        window = warp.window
+        if getattr(fusion, "zero_weight_noop", False) and fusion.margin == 0:
+            # Cells with weight 0 would not change: fuse only their bounding box (often half
+            # of a rotated window; bit-identical result).
+            evidence, window = crop_evidence(evidence, window)
+        fusion.integrate(window, evidence, validate=False)
 
     def rebuild(self, poses: Mapping[int, ArrayLike] | ArrayLike) -> None:
         """Recompute the map from the stored keyframes at corrected poses.

@@ -38,6 +38,7 @@ class MovingAverageFusion(BaseFusion):
     """
 
     name = Fusion.MOVING_AVERAGE.value
+    zero_weight_noop = True  # zero weight: zero gain / zero log-likelihood / zero counts
 
     def __init__(
         self,

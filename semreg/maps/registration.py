@@ -137,6 +137,37 @@ class Evidence:
         return self._weighted
 
 
+def crop_evidence(evidence: Evidence, window: Window) -> tuple[Evidence, Window]:
+    """The evidence and window cut to the bounding box of the cells with ``weight > 0``.
+
+    ``window`` is the global window ``evidence`` covers. Returns views (no copies; lazily
+    derived ``probs`` are then computed on the crop only, with the same arithmetic per cell).
+    An evidence with no positive weight keeps its full window (the caller's update is a
+    no-op there either way). Only for strategies whose update leaves ``weight = 0`` cells
+    bit-for-bit unchanged (:attr:`~semreg.maps.base.BaseFusion.zero_weight_noop`).
+    """
+    w = evidence.weight
+    rows = np.flatnonzero(w.max(axis=1) > 0.0)
+    if rows.size == 0:
+        return evidence, window
+    cols = np.flatnonzero(w[rows[0] : rows[-1] + 1].max(axis=0) > 0.0)
+    a, b = int(rows[0]), int(rows[-1]) + 1
+    c, d = int(cols[0]), int(cols[-1]) + 1
+    h, wd = window.shape
+    if (a, b, c, d) == (0, h, 0, wd):
+        return evidence, window
+    sub = Window(window.r0 + a, window.r0 + b, window.c0 + c, window.c0 + d)
+    probs = evidence._probs
+    weighted = evidence._weighted
+    cropped = Evidence(
+        w[a:b, c:d],
+        evidence.occupancy[a:b, c:d],
+        None if probs is None else probs[:, a:b, c:d],
+        weighted_probs=None if weighted is None else weighted[:, a:b, c:d],
+    )
+    return cropped, sub
+
+
 def padded_size(ego_size: int) -> int:
     """Side of the zero-padded ego grid the warp samples: one row/column of zeros before the
     map and two after, so every bilinear corner of the support is in range without masks."""

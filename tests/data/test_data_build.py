@@ -51,6 +51,8 @@ def test_splits_are_disjoint_by_house_and_overlap_refused(tmp_path: Path) -> Non
     th = {int(train[i]["house"]) for i in range(len(train))}
     vh = {int(val[i]["house"]) for i in range(len(val))}
     assert th and vh and not th & vh
+    with pytest.raises(DataError, match="unknown split"):
+        RegionDataset(tmp_path, "test")
     before = _snapshot(tmp_path)
     with pytest.raises(DataError, match="overlap"):
         build_split(tmp_path, "val", 3, 2, _cfg(), source=src)

@@ -112,3 +112,41 @@ def test_collision_is_recovered_from() -> None:
     assert ex.n_collisions >= 1
     assert collisions < 40  # never pushes into the block forever
     assert reached
+
+
+class _Watched(dict):
+    """An observation dict that records every key the explorer reads."""
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)
+        self.read: set[str] = set()
+
+    def __getitem__(self, key: str) -> object:
+        self.read.add(key)
+        return super().__getitem__(key)
+
+    def get(self, key: str, default: object = None) -> object:
+        self.read.add(key)
+        return super().get(key, default)
+
+    def __contains__(self, key: object) -> bool:
+        self.read.add(str(key))
+        return super().__contains__(key)
+
+
+def test_explorer_reads_only_depth_and_bump_flag() -> None:
+    """Given the full simulator observation (with ground-truth pose and labels), the explorer
+    touches only what a robot has: depth and the bump flag (the pose comes separately)."""
+    world = two_room_world(intrinsics=Intrinsics.from_hfov(32))
+    ex = Explorer(ExplorerConfig(max_steps=40), world.intrinsics, seed=0)
+    obs = world.reset([-2.0, 0.0, 0.0])
+    ex.reset(obs["pose"])
+    read: set[str] = set()
+    for _ in range(40):
+        watched = _Watched(obs)
+        action = ex.act(watched, np.asarray(obs["pose"]) + 0.0)
+        read |= watched.read
+        obs = world.step(action)
+    assert "pose" in obs  # the ground truth was there to be read ...
+    assert read <= {"depth", "collided"}  # ... and was not
+    assert "depth" in read

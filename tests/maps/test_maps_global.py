@@ -12,7 +12,9 @@ from maps_testutil import lattice_pose, one_hot_ego, random_ego, state_digest
 from semreg.errors import MapError
 from semreg.geometry import GridFrame
 from semreg.labels import LABEL_COLORS, NO_LABEL_COLOR
-from semreg.maps import DirichletFusion, GlobalRegionMap
+from semreg.maps import DirichletFusion, GlobalRegionMap, compute_warp
+from semreg.maps.base import BaseFusion
+from semreg.maps.registration import crop_evidence
 
 C = 14
 L = 101
@@ -289,3 +291,53 @@ def test_on_frame_samples_the_house_lattice() -> None:
     rc = gmap.frame.world_to_cell(house.cell_to_world(np.argwhere(np.ones((40, 60)))))
     np.testing.assert_array_equal(explored.ravel(), gmap.explored_mask()[rc[:, 0], rc[:, 1]])
     assert np.all(probs[9][explored] == pytest.approx(1.0))
+
+
+@pytest.mark.parametrize(
+    ("fusion", "params"),
+    [
+        ("moving_average", {}),
+        ("moving_average", {"mode": "count"}),
+        ("bayesian", {}),
+        ("bayesian", {"temperature": 2.0, "max_log_ratio": 4.0, "prob_floor": 1e-3}),
+        ("dirichlet", {}),
+        ("dirichlet", {"evidence_weight": 0.5}),
+    ],
+)
+def test_fusing_only_the_seen_bounding_box_is_bit_exact(fusion: str, params: dict) -> None:
+    """The map hands built-in strategies only the bounding box of the cells with weight > 0
+    (crop_evidence); the state must equal fusing the whole window."""
+    rng = np.random.default_rng(11)
+    egos = []
+    for _ in range(4):
+        ego = random_ego(rng)
+        r0, c0 = int(rng.integers(30, 70)), int(rng.integers(0, 60))
+        keep = np.zeros((L, L), dtype=bool)
+        keep[r0:, c0 : c0 + 40] = True  # a partial view: most of the window stays unseen
+        ego[:2, ~keep] = 0.0
+        egos.append(ego)
+    poses = trajectory(rng, 8)
+    maps = []
+    for crop in (True, False):
+        gmap = GlobalRegionMap(size=301, fusion=fusion, fusion_params=params)
+        fus = gmap.fusion
+        assert isinstance(fus, BaseFusion) and fus.zero_weight_noop  # built-ins declare it
+        fus.zero_weight_noop = crop
+        for k, pose in enumerate(poses):
+            gmap.integrate(egos[k % 4], pose)
+        maps.append(gmap)
+    assert state_digest(maps[0]) == state_digest(maps[1])
+    # ... and the crop really is smaller than the window for such views
+    warp = compute_warp(poses[0], maps[0].frame, L)
+    ev = warp.apply(egos[0])
+    sub_ev, sub = crop_evidence(ev, warp.window)
+    assert sub.shape[0] * sub.shape[1] < warp.window.shape[0] * warp.window.shape[1]
+    assert (sub_ev.weight > 0).sum() == (ev.weight > 0).sum()  # every seen cell is inside
+    np.testing.assert_array_equal(
+        sub_ev.probs,
+        ev.probs[
+            :,
+            sub.r0 - warp.window.r0 : sub.r1 - warp.window.r0,
+            sub.c0 - warp.window.c0 : sub.c1 - warp.window.c0,
+        ],
+    )
