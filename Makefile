@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/semreg demo --out outputs/demo
+	$(BIN)/semreg demo --out outputs/demo --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

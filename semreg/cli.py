@@ -26,7 +26,10 @@ _SUBAPPS: list[tuple[str, str, str]] = [
     ("semreg.data.cli", "app", "dataset"),
 ]
 # Explicit registry of top-level commands: (module, function, command name).
-_COMMANDS: list[tuple[str, str, str]] = []
+_COMMANDS: list[tuple[str, str, str]] = [
+    ("semreg.online.cli", "map_command", "map"),
+    ("semreg.online.cli", "demo_command", "demo"),
+]
 
 
 def _register() -> None:

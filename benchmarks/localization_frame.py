@@ -1,0 +1,103 @@
+"""Per-frame cost of localisation on 224² depth, one core: KISS-ICP odometry alone, the pose
+graph update alone, and the full ``Localizer.step`` in ``pose_graph`` mode (which also runs
+the loop-closure search every few steps and the marginal covariance).
+
+Frames come from the embedded house simulator (``semreg.sim``, ``seed_noisy``) when it is
+importable, else from :mod:`localization.synthetic`'s box world.
+
+Run: ``.venv/bin/python benchmarks/localization_frame.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Sequence
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+
+from localization import CameraModel, Localizer, LocalizerConfig
+from localization.graph import PoseGraph
+from localization.pipeline import make_odometry
+
+
+def _frames(size: int, n: int) -> tuple[list[np.ndarray], np.ndarray, CameraModel, str]:
+    try:
+        from evaluation.experiments.localization_ate import record_episode
+
+        rec = record_episode("seed_noisy", 3, n - 1, size)
+        return list(rec.depth), rec.odometry, rec.camera, "semreg.sim house 3, seed_noisy"
+    except ImportError:
+        from localization.synthetic import BoxWorld, biased_odometry, box_world_loop
+
+        cam = CameraModel.from_hfov(size)
+        world = BoxWorld()
+        poses, _ = box_world_loop(world, laps=max(1, n // 80 + 1))
+        poses = poses[:n]
+        odo = np.vstack([np.zeros(3), biased_odometry(poses, np.random.default_rng(0))])
+        return [world.render_depth(p, cam) for p in poses], odo, cam, "box world"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--quick", action="store_true", help="60 frames instead of 300")
+    ap.add_argument("--size", type=int, default=224)
+    args = ap.parse_args(argv)
+    n = 60 if args.quick else 300
+    depths, odo, cam, source = _frames(args.size, n)
+
+    cfg = LocalizerConfig(mode="pose_graph")
+    o = make_odometry(cfg, cam)
+    t_odo = []
+    steps = []
+    for k, d in enumerate(depths):
+        t = time.perf_counter()
+        steps.append(o.step(d, odo[k]))
+        t_odo.append(time.perf_counter() - t)
+    g = PoseGraph((0.0, 0.0, 0.0))
+    t_graph = []
+    for s in steps[1:]:
+        t = time.perf_counter()
+        g.add_odometry(s.delta, s.covariance)
+        t_graph.append(time.perf_counter() - t)
+    loc = Localizer(cfg, cam, (0.0, 0.0, 0.0))
+    t_full = []
+    for k, d in enumerate(depths):
+        t = time.perf_counter()
+        loc.step(d, odo[k])
+        t_full.append(time.perf_counter() - t)
+    loc_nc = Localizer(
+        LocalizerConfig(mode="pose_graph", graph={"report_covariance": False}), cam, (0.0, 0.0, 0.0)
+    )
+    t_nc = []
+    for k, d in enumerate(depths):
+        t = time.perf_counter()
+        loc_nc.step(d, odo[k])
+        t_nc.append(time.perf_counter() - t)
+
+    def ms(x: list[float], q: float = 50) -> float:
+        return 1e3 * float(np.percentile(x[1:], q))
+
+    rows = [
+        ("frames", f"{len(depths)} x {args.size}x{args.size} ({source})"),
+        (
+            "KISS-ICP odometry (depth -> delta), median / p90",
+            f"{ms(t_odo):.2f} / {ms(t_odo, 90):.2f} ms",
+        ),
+        ("iSAM2 odometry update, median / p90", f"{ms(t_graph):.3f} / {ms(t_graph, 90):.3f} ms"),
+        ("Localizer.step pose_graph, median / p90", f"{ms(t_full):.2f} / {ms(t_full, 90):.2f} ms"),
+        ("  without marginal covariance, median", f"{ms(t_nc):.2f} ms"),
+        ("odometry share of the full step (median)", f"{ms(t_odo) / ms(t_full):.2f}"),
+        ("target: full step median <= 15 ms", "met" if ms(t_full) <= 15.0 else "NOT met"),
+    ]
+    w = max(len(r[0]) for r in rows)
+    for label, value in rows:
+        print(f"{label:<{w}}  {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

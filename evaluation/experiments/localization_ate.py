@@ -1,0 +1,404 @@
+"""Synthetic-episode localisation experiment: ATE of dead reckoning, KISS-ICP, filter and
+pose graph (clean and with injected false loop closures) in simulated houses.
+
+Per episode: a procedurally generated house (``semreg.sim.generate_house``), an
+:class:`~semreg.sim.Env` with a noise preset, and a simple depth-aware exploring policy
+(:func:`explore_action`: forward while the centre of the view is clear, otherwise turn a
+random 30–90° away; occasional random short turns). The observations are recorded once; one
+KISS-ICP run is replayed (:meth:`localization.Localizer.step_odometry`) into the ICP, filter
+and pose-graph estimators so they see identical odometry. For the outlier rows, false loop
+closures are injected through :meth:`localization.Localizer.add_loop_closure` at random steps
+(half between poses within 2 m in the current estimate, half between random poses; the
+measurement a plausible-looking random relative pose within 1 m / 0.8 rad that is wrong by at
+least 0.3 m or 0.15 rad), so that they form the given fraction of all closures.
+
+ATE is the translation RMSE against ground truth without alignment (every estimator starts at
+the true start pose); the SE(2)-aligned ATE is reported too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from localization import CameraModel, Localizer, LocalizerConfig
+from localization.geometry import se2_between, se2_integrate, wrap_angle
+from localization.pipeline import make_odometry
+from localization.trajectory import ate
+
+FloatArray = NDArray[np.float64]
+
+METHODS = ("dead_reckoning", "icp", "filter", "pose_graph")
+
+
+def explore_action(
+    depth: NDArray[np.float32], collided: bool, rng: np.random.Generator, state: dict[str, Any]
+) -> str:
+    """Next action of the exploring policy (see the module docstring); ``state`` carries the
+    pending turn between calls."""
+    if state.get("turns", 0) > 0:
+        state["turns"] -= 1
+        return str(state["dir"])
+    d = depth[..., 0] if depth.ndim == 3 else depth
+    h, w = d.shape
+    centre = d[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
+    valid = centre[centre > 0]
+    blocked = valid.size < centre.size // 4 or float(np.percentile(valid, 10)) < 0.7
+    if blocked or collided:
+        state["dir"] = str(rng.choice(["left", "right"]))
+        state["turns"] = int(rng.integers(2, 9))
+        return str(state["dir"])
+    if rng.random() < 0.05:
+        state["dir"] = str(rng.choice(["left", "right"]))
+        state["turns"] = int(rng.integers(0, 3))
+        return str(state["dir"])
+    return "forward"
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One simulated episode: depth (T, H, W) float32, reported odometry (T, 3), true poses
+    (T, 3), collisions, the camera."""
+
+    depth: NDArray[np.float32]
+    odometry: FloatArray
+    poses: FloatArray
+    collisions: int
+    camera: CameraModel
+
+
+def record_episode(preset: str, house_seed: int, steps: int, size: int) -> Recording:
+    """Simulate ``steps`` actions of the exploring policy in house ``house_seed``."""
+    from semreg.sim import Env, EnvConfig, generate_house
+
+    house = generate_house(seed=house_seed)
+    env = Env(house, EnvConfig(width=size, height=size, noise=preset), seed=house_seed)
+    rng = np.random.default_rng(house_seed + 12345)
+    obs = env.reset()
+    depth = np.empty((steps + 1, size, size), np.float32)
+    odo = np.zeros((steps + 1, 3))
+    poses = np.zeros((steps + 1, 3))
+    state: dict[str, Any] = {}
+    collisions = 0
+    for k in range(steps + 1):
+        depth[k] = obs["depth"][..., 0]
+        odo[k] = obs["odometry"]
+        poses[k] = obs["pose"]
+        collisions += bool(obs["collided"])
+        if k < steps:
+            obs = env.step(explore_action(obs["depth"], bool(obs["collided"]), rng, state))
+    cfg = env.config
+    cam = CameraModel.from_hfov(size, size, cfg.hfov_deg, cfg.camera_height)
+    return Recording(depth, odo, poses, collisions, cam)
+
+
+@dataclass(frozen=True)
+class EpisodeAte:
+    """ATE (m) per method for one episode, unaligned and SE(2)-aligned, plus diagnostics."""
+
+    preset: str
+    episode: int
+    house_seed: int
+    steps: int
+    ate: dict[str, float]
+    ate_aligned: dict[str, float]
+    loop_closures: int
+    injected: dict[str, int]
+    false_kept: dict[str, int]
+    icp_fallbacks: int
+    collisions: int
+    seconds: float
+
+
+def _false_closure(
+    rng: np.random.Generator, est: FloatArray, truth: FloatArray, k: int, min_gap: int
+) -> tuple[int, FloatArray]:
+    last = k - min_gap
+    near = np.flatnonzero(np.linalg.norm(est[: last + 1, :2] - est[k, :2], axis=1) < 2.0)
+    j = (
+        int(rng.choice(near))
+        if (len(near) and rng.random() < 0.5)
+        else int(rng.integers(0, last + 1))
+    )
+    true_rel = se2_between(truth[j], truth[k])
+    for _ in range(100):
+        r = 1.0 * math.sqrt(rng.random())
+        a = rng.uniform(-math.pi, math.pi)
+        z = np.array([r * math.cos(a), r * math.sin(a), rng.uniform(-0.8, 0.8)])
+        err = se2_between(true_rel, z)
+        if math.hypot(err[0], err[1]) > 0.3 or abs(float(wrap_angle(err[2]))) > 0.15:
+            return j, z
+    return j, true_rel + np.array([1.0, 0.0, 0.0])
+
+
+def _with_mode(config: LocalizerConfig, mode: str) -> LocalizerConfig:
+    return LocalizerConfig(**{**config.model_dump(), "mode": mode})
+
+
+def run_episode(
+    rec: Recording,
+    config: LocalizerConfig,
+    outlier_fractions: Sequence[float],
+    rng: np.random.Generator,
+) -> tuple[dict[str, FloatArray], dict[str, int], dict[str, int], int, int]:
+    """All estimators on one recording → (trajectories, injected, false kept, closures,
+    ICP fallbacks)."""
+    gt = rec.poses
+    n = len(gt)
+    odo = make_odometry(config, rec.camera)
+    steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(n)]
+    fallbacks = sum(s.fallback is not None for s in steps[1:])
+    trajs: dict[str, FloatArray] = {"dead_reckoning": se2_integrate(gt[0], rec.odometry[1:])}
+    for mode in ("icp", "filter", "pose_graph"):
+        loc = Localizer(_with_mode(config, mode), rec.camera, gt[0])
+        for k in range(n):
+            loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
+        if mode == "pose_graph":
+            assert loc.graph is not None
+            loc.verify_loop_closures()  # final batch GNC check of the pending closures
+            n_true = sum(1 for c in loc.graph.loop_closures if c.active)
+        trajs[mode] = loc.trajectory()
+    injected: dict[str, int] = {}
+    kept: dict[str, int] = {}
+    lc_cov = np.diag([config.loop.sigma_xy**2, config.loop.sigma_xy**2, config.loop.sigma_theta**2])
+    min_gap = config.loop.min_gap
+    for f in outlier_fractions:
+        if f <= 0:
+            continue
+        name = f"pose_graph_out{round(100 * f)}"
+        n_false = max(1, round(f / (1.0 - f) * max(n_true, 1)))
+        at = set(
+            rng.choice(
+                np.arange(min_gap, n), size=min(n_false, n - min_gap), replace=False
+            ).tolist()
+        )
+        loc = Localizer(_with_mode(config, "pose_graph"), rec.camera, gt[0])
+        false_ids: list[int] = []
+        for k in range(n):
+            loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
+            if k in at:
+                assert loc.graph is not None
+                j, z = _false_closure(rng, loc.graph.estimate(), gt, k, min_gap)
+                dec, _ = loc.add_loop_closure(j, k, z, lc_cov)
+                if dec.accepted and dec.closure_id is not None:
+                    false_ids.append(dec.closure_id)
+        assert loc.graph is not None
+        loc.verify_loop_closures()
+        trajs[name] = loc.trajectory()
+        injected[name] = len(at)
+        kept[name] = sum(1 for c in false_ids if loc.graph.loop_closures[c].active)
+    return trajs, injected, kept, n_true, fallbacks
+
+
+@dataclass
+class LocalizationAteResult:
+    """All episodes plus the settings that produced them."""
+
+    settings: dict[str, Any]
+    episodes: list[EpisodeAte] = field(default_factory=list)
+
+    def methods(self) -> list[str]:
+        """Method names in table order."""
+        seen: list[str] = []
+        for e in self.episodes:
+            for m in e.ate:
+                if m not in seen:
+                    seen.append(m)
+        return seen
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Per preset: mean/median ATE per method and the issue's target checks."""
+        rows = []
+        for preset in dict.fromkeys(e.preset for e in self.episodes):
+            eps = [e for e in self.episodes if e.preset == preset]
+            row: dict[str, Any] = {"preset": preset, "episodes": len(eps)}
+            for m in self.methods():
+                vals = np.array([e.ate[m] for e in eps if m in e.ate])
+                al = np.array([e.ate_aligned[m] for e in eps if m in e.ate_aligned])
+                row[f"{m}_mean"] = float(vals.mean())
+                row[f"{m}_median"] = float(np.median(vals))
+                row[f"{m}_aligned_mean"] = float(al.mean())
+            c = np.array([e.ate["pose_graph"] for e in eps])
+            b = np.array([e.ate["icp"] for e in eps])
+            a = np.array([e.ate["dead_reckoning"] for e in eps])
+            row["graph_over_dr"] = float(c.mean() / a.mean())
+            row["episodes_graph_worse_than_icp_10pct"] = int(np.sum(c > 1.1 * b))
+            for m in self.methods():
+                if m.startswith("pose_graph_out"):
+                    o = np.array([e.ate[m] for e in eps])
+                    row[f"{m}_over_clean"] = float(o.mean() / c.mean())
+                    row[f"{m}_max_episode_ratio"] = float(np.max(o / np.maximum(c, 1e-9)))
+            rows.append(row)
+        return rows
+
+    def to_markdown(self) -> str:
+        """The results table (Markdown)."""
+        ms = self.methods()
+        lines = [
+            "| preset | episodes | " + " | ".join(ms) + " |",
+            "| --- | --- | " + " | ".join("---" for _ in ms) + " |",
+        ]
+        for row in self.summary():
+            cells = [f"{row[f'{m}_mean']:.3f} ({row[f'{m}_median']:.3f})" for m in ms]
+            lines.append(f"| {row['preset']} | {row['episodes']} | " + " | ".join(cells) + " |")
+        lines.append("")
+        lines.append("SE(2)-aligned ATE, mean:")
+        lines.append("")
+        lines.append("| preset | " + " | ".join(ms) + " |")
+        lines.append("| --- | " + " | ".join("---" for _ in ms) + " |")
+        for row in self.summary():
+            cells = [f"{row[f'{m}_aligned_mean']:.3f}" for m in ms]
+            lines.append(f"| {row['preset']} | " + " | ".join(cells) + " |")
+        lines.append("")
+        lines.append(
+            "| preset | (c)/(a) | episodes (c) > 1.1·(b) | outliers / clean (mean; worst episode) |"
+        )
+        lines.append("| --- | --- | --- | --- |")
+        for row in self.summary():
+            outs = "; ".join(
+                f"{m.removeprefix('pose_graph_out')} %: {row[f'{m}_over_clean']:.2f} "
+                f"({row[f'{m}_max_episode_ratio']:.2f})"
+                for m in ms
+                if m.startswith("pose_graph_out")
+            )
+            lines.append(
+                f"| {row['preset']} | {row['graph_over_dr']:.3f} | "
+                f"{row['episodes_graph_worse_than_icp_10pct']} / {row['episodes']} | {outs} |"
+            )
+        return "\n".join(lines) + "\n"
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-serialisable dict (``format_version`` 1)."""
+        return {
+            "format_version": 1,
+            "settings": self.settings,
+            "summary": self.summary(),
+            "episodes": [asdict(e) for e in self.episodes],
+        }
+
+
+def run_localization_ate(
+    n_episodes: int = 20,
+    steps: int = 500,
+    presets: Sequence[str] = ("seed_noisy", "actuation_only"),
+    outlier_fractions: Sequence[float] = (0.0, 0.1, 0.3),
+    seed: int = 0,
+    image_size: int = 128,
+    config: LocalizerConfig | None = None,
+    progress: Any = None,
+) -> LocalizationAteResult:
+    """Run the experiment (see the module docstring). House/episode seeds are
+    ``seed * 1000 + episode``; ``progress(preset, episode, EpisodeAte)`` is called after each
+    episode when given."""
+    from semreg.errors import ConfigError
+
+    if n_episodes < 1 or steps < 10 or image_size < 16:
+        raise ConfigError("need n_episodes >= 1, steps >= 10, image_size >= 16")
+    if any(not 0.0 <= f < 1.0 for f in outlier_fractions):
+        raise ConfigError(f"outlier fractions must be in [0, 1), got {outlier_fractions}")
+    cfgs = {p: config or default_experiment_config(p) for p in presets}
+    result = LocalizationAteResult(
+        settings={
+            "n_episodes": n_episodes,
+            "steps": steps,
+            "presets": list(presets),
+            "outlier_fractions": list(outlier_fractions),
+            "seed": seed,
+            "image_size": image_size,
+            "config": {p: c.model_dump(mode="json") for p, c in cfgs.items()},
+        }
+    )
+    for preset in presets:
+        for ep in range(n_episodes):
+            t0 = time.perf_counter()
+            house_seed = seed * 1000 + ep
+            rec = record_episode(preset, house_seed, steps, image_size)
+            rng = np.random.default_rng([seed, ep, 99])
+            trajs, injected, kept, n_lc, fb = run_episode(rec, cfgs[preset], outlier_fractions, rng)
+            e = EpisodeAte(
+                preset=preset,
+                episode=ep,
+                house_seed=house_seed,
+                steps=steps,
+                ate={m: ate(t, rec.poses).rmse for m, t in trajs.items()},
+                ate_aligned={m: ate(t, rec.poses, align=True).rmse for m, t in trajs.items()},
+                loop_closures=n_lc,
+                injected=injected,
+                false_kept=kept,
+                icp_fallbacks=fb,
+                collisions=rec.collisions,
+                seconds=time.perf_counter() - t0,
+            )
+            result.episodes.append(e)
+            if progress is not None:
+                progress(preset, ep, e)
+    return result
+
+
+def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
+    """The Localizer settings the experiment uses: the library defaults, with the reported
+    motion's covariance matched to the preset's odometry source. ``seed_noisy`` reports the
+    executed motion through a biased pose sensor (library defaults); ``actuation_only``
+    reports the bare command while LoCoBot actuation noise moves the robot (measured on the
+    recordings: mean |error| 4 cm, 4 cm, 0.075 rad per step, up to 0.23 m / 0.31 rad)."""
+    if preset == "actuation_only":
+        return LocalizerConfig(
+            noise={
+                "prior_xy": 0.05,
+                "prior_xy_per_m": 0.10,
+                "prior_theta": 0.08,
+                "prior_theta_per_rad": 0.20,
+                "prior_theta_per_m": 0.05,
+            }
+        )
+    return LocalizerConfig()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI: ``python -m evaluation.experiments.localization_ate [--episodes N] ...``."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--presets", nargs="+", default=["seed_noisy", "actuation_only"])
+    ap.add_argument("--outliers", nargs="+", type=float, default=[0.0, 0.1, 0.3])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--size", type=int, default=128, help="depth image side (pixels)")
+    ap.add_argument("--out", type=Path, default=None, help="folder for results.json / table.md")
+    args = ap.parse_args(argv)
+
+    def progress(preset: str, ep: int, e: EpisodeAte) -> None:
+        cells = " ".join(f"{m}={v:.3f}" for m, v in e.ate.items())
+        print(
+            f"[{preset} {ep}] {cells} lc={e.loop_closures} fb={e.icp_fallbacks} {e.seconds:.1f}s",
+            flush=True,
+        )
+
+    res = run_localization_ate(
+        args.episodes,
+        args.steps,
+        args.presets,
+        args.outliers,
+        args.seed,
+        args.size,
+        progress=progress,
+    )
+    table = res.to_markdown()
+    print(table)
+    if args.out is not None:
+        from semreg._io import atomic_write_bytes, atomic_write_json
+
+        atomic_write_json(args.out / "results.json", res.to_json())
+        atomic_write_bytes(args.out / "table.md", table.encode())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,418 @@
+"""GTSAM Pose2 pose graph solved incrementally with iSAM2, with gated robust loop closures.
+
+Keys are step indices ``0 .. n - 1`` (pose ``k`` is the agent after step ``k``). The graph
+holds a prior on pose 0, one ``BetweenFactorPose2`` per odometry step (the step's relative
+motion and covariance), and loop closures.
+
+Loop closures (:meth:`PoseGraph.add_loop_closure`) are checked against the current estimate
+before they enter the graph: the residual of the measured relative pose is tested with a χ²
+gate whose covariance is the closure's own plus the *relative marginal covariance* of the two
+poses (the drift accumulated between them, from iSAM2's joint marginal). An accepted closure
+enters as a Huber-robust factor whose threshold ``k`` (in the closure's whitened units) is
+sized to that drift: a kernel narrower than the drift silently down-weights true closures
+(measured in the feasibility checks), so ``k = max(k_min, gate_sigmas · sqrt(λ_max))`` where
+``λ_max`` is the largest eigenvalue of the drift covariance whitened by the closure's.
+:meth:`PoseGraph.verify_loop_closures` re-solves the whole graph in batch with
+``GncLMOptimizer`` (truncated least squares), the prior and odometry factors marked as known
+inliers, and removes the closures it rejects from iSAM2.
+
+After any update that added or removed a loop closure, the estimate of every pose is
+compared with the previous one; if some past pose moved by more than ``correction_threshold``
+metres a :class:`PoseCorrection` is returned so the map layer can re-fuse keyframes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from localization.errors import GraphError, LocalizationConfigError
+from localization.geometry import as_covariance, as_pose
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+#: χ² quantile, 3 degrees of freedom, 99.9 %.
+CHI2_3DOF_999 = 16.266
+
+
+@dataclass(frozen=True)
+class PoseCorrection:
+    """Past pose estimates moved: ``poses`` (N, 3) all current estimates (index = key),
+    ``max_shift`` the largest translation change (m), ``moved`` the keys that moved by more than
+    the threshold, ``reason`` what caused it."""
+
+    poses: FloatArray
+    max_shift: float
+    moved: NDArray[np.int64]
+    reason: str
+
+
+@dataclass(frozen=True)
+class LoopClosureDecision:
+    """Outcome of :meth:`PoseGraph.add_loop_closure`: ``accepted``, why, the gate's squared
+    Mahalanobis distance, the Huber threshold used (whitened units), the closure's id (its
+    position in :attr:`PoseGraph.loop_closures`; None when rejected), and the correction event
+    the update caused (if any)."""
+
+    accepted: bool
+    reason: str
+    mahalanobis2: float
+    kernel_k: float
+    closure_id: int | None
+    correction: PoseCorrection | None = None
+
+
+@dataclass
+class LoopClosureRecord:
+    """A loop closure kept by the graph (``active`` False once GNC or the user removed it)."""
+
+    i: int
+    j: int
+    measured: FloatArray
+    covariance: FloatArray
+    kernel_k: float
+    isam_index: int
+    active: bool = True
+
+
+@dataclass
+class _Edge:
+    i: int
+    j: int
+    measured: FloatArray
+    covariance: FloatArray
+
+
+@dataclass(frozen=True)
+class GncReport:
+    """Batch GNC re-solve: closure ids kept and removed, GNC weights per active closure."""
+
+    kept: list[int]
+    removed: list[int]
+    weights: dict[int, float] = field(default_factory=dict)
+    correction: PoseCorrection | None = None
+
+
+def _pose2(p: FloatArray) -> gtsam.Pose2:
+    return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
+
+
+def _gaussian(cov: FloatArray) -> gtsam.noiseModel.Base:
+    return gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=np.float64))
+
+
+class PoseGraph:
+    """Incremental 2-D pose graph (see the module docstring).
+
+    Args:
+        initial_pose: pose 0 (x, y, θ) in the world frame.
+        prior_sigmas: σ (m, m, rad) of the prior on pose 0.
+        relinearize_threshold: iSAM2 relinearisation threshold (tangent-space units).
+        relinearize_skip: relinearise every this many updates.
+        extra_updates: additional ``ISAM2.update()`` iterations after a loop closure.
+        gate_chi2: χ² gate on the closure residual (None disables gating).
+        drift_scale: multiplier on the relative marginal covariance in the gate and kernel
+            (odometry errors are partly systematic — biases — so the marginals understate the
+            real drift; 4 doubles the σ).
+        kernel_k_min, gate_sigmas: Huber threshold ``k = max(k_min, gate_sigmas·√λ_max)``.
+        correction_threshold: metres a past pose must move to emit a :class:`PoseCorrection`.
+    """
+
+    def __init__(
+        self,
+        initial_pose: ArrayLike = (0.0, 0.0, 0.0),
+        prior_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
+        relinearize_threshold: float = 0.01,
+        relinearize_skip: int = 1,
+        extra_updates: int = 2,
+        gate_chi2: float | None = CHI2_3DOF_999,
+        drift_scale: float = 4.0,
+        kernel_k_min: float = 3.0,
+        gate_sigmas: float = 3.0,
+        correction_threshold: float = 0.05,
+    ) -> None:
+        p0 = as_pose(initial_pose, "initial_pose").reshape(3)
+        if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:
+            raise LocalizationConfigError(
+                f"prior_sigmas must be 3 positive values, got {prior_sigmas}"
+            )
+        if relinearize_threshold <= 0 or relinearize_skip < 1 or extra_updates < 0:
+            raise LocalizationConfigError(
+                "need relinearize_threshold > 0, relinearize_skip >= 1, extra_updates >= 0"
+            )
+        if gate_chi2 is not None and gate_chi2 <= 0:
+            raise LocalizationConfigError(f"gate_chi2 must be positive or None, got {gate_chi2}")
+        if drift_scale <= 0 or not math.isfinite(drift_scale):
+            raise LocalizationConfigError(f"drift_scale must be positive, got {drift_scale}")
+        self.drift_scale = drift_scale
+        if kernel_k_min <= 0 or gate_sigmas <= 0 or correction_threshold < 0:
+            raise LocalizationConfigError("kernel_k_min, gate_sigmas must be > 0")
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(relinearize_threshold)
+        params.relinearizeSkip = relinearize_skip
+        self.relinearize_threshold = relinearize_threshold
+        self.relinearize_skip = relinearize_skip
+        self.extra_updates = extra_updates
+        self.gate_chi2 = gate_chi2
+        self.kernel_k_min = kernel_k_min
+        self.gate_sigmas = gate_sigmas
+        self.correction_threshold = correction_threshold
+        self._isam = gtsam.ISAM2(params)
+        self._prior_cov = np.diag(np.square(np.asarray(prior_sigmas, dtype=np.float64)))
+        self._initial_pose = p0
+        self._odometry: list[_Edge] = []
+        self.loop_closures: list[LoopClosureRecord] = []
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose2(0, _pose2(p0), _gaussian(self._prior_cov)))
+        values = gtsam.Values()
+        values.insert(0, _pose2(p0))
+        self._isam.update(graph, values)
+        self._estimate = p0.reshape(1, 3).copy()
+
+    # ------------------------------------------------------------------------------ queries
+    @property
+    def n_poses(self) -> int:
+        """Number of poses (keys 0 .. n_poses - 1)."""
+        return len(self._estimate)
+
+    @property
+    def isam(self) -> gtsam.ISAM2:
+        """The underlying ``gtsam.ISAM2`` (read-only use)."""
+        return self._isam
+
+    def latest(self) -> FloatArray:
+        """Current estimate (3,) of the newest pose."""
+        return self._estimate[-1].copy()
+
+    def estimate(self) -> FloatArray:
+        """Current estimates (N, 3) of all poses (index = key), recomputed from iSAM2."""
+        values = self._isam.calculateEstimate()
+        est = np.array([self._pose_of(values, k) for k in range(self.n_poses)])
+        self._estimate = est
+        return est.copy()
+
+    def marginal_covariance(self, key: int) -> FloatArray:
+        """Marginal covariance (3, 3) of pose ``key`` in its own body frame (GTSAM's
+        convention: x, y, θ tangent at the pose)."""
+        self._check_key(key, "key")
+        return np.asarray(self._isam.marginalCovariance(key))
+
+    def marginals(self, keys: ArrayLike | None = None) -> FloatArray:
+        """Marginal covariances (K, 3, 3) of ``keys`` (all poses by default)."""
+        ks = range(self.n_poses) if keys is None else [int(k) for k in np.asarray(keys).ravel()]
+        for k in ks:
+            self._check_key(k, "key")
+        return np.array([self.marginal_covariance(k) for k in ks])
+
+    def relative_covariance(self, i: int, j: int) -> FloatArray:
+        """Covariance (3, 3) of the relative pose ``x_i^-1 x_j`` from the joint marginal (the
+        drift accumulated between the two poses), in x_j's tangent space."""
+        self._check_key(i, "i")
+        self._check_key(j, "j")
+        values = self._isam.calculateEstimate()
+        jac = self._between_jacobians(i, j, np.zeros(3), np.eye(3), values)
+        return jac[0]
+
+    # ------------------------------------------------------------------------------ updates
+    def add_odometry(self, delta: ArrayLike, covariance: ArrayLike) -> int:
+        """Append a pose ``newest ⊕ delta`` with a between factor of ``covariance`` (3, 3);
+        returns its key. Raises :class:`~localization.errors.PoseError` on bad input (the
+        graph is unchanged then)."""
+        d = as_pose(delta, "delta").reshape(3)
+        cov = as_covariance(covariance, "odometry covariance")
+        k = self.n_poses
+        guess = self._estimate[-1]
+        c, s = math.cos(guess[2]), math.sin(guess[2])
+        init = np.array(
+            [guess[0] + c * d[0] - s * d[1], guess[1] + s * d[0] + c * d[1], guess[2] + d[2]]
+        )
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.BetweenFactorPose2(k - 1, k, _pose2(d), _gaussian(cov)))
+        values = gtsam.Values()
+        values.insert(k, _pose2(init))
+        self._isam.update(graph, values)
+        self._odometry.append(_Edge(k - 1, k, d, cov))
+        latest = self._isam.calculateEstimatePose2(k)
+        self._estimate = np.vstack([self._estimate, [latest.x(), latest.y(), latest.theta()]])
+        return k
+
+    def check_loop_closure(
+        self, i: int, j: int, measured: ArrayLike, covariance: ArrayLike
+    ) -> tuple[float, float]:
+        """Gate statistics of a candidate closure without changing the graph:
+        ``(mahalanobis2, kernel_k)`` (see the module docstring)."""
+        self._check_closure_keys(i, j)
+        z = as_pose(measured, "measured").reshape(3)
+        cov = as_covariance(covariance, "loop-closure covariance")
+        values = self._isam.calculateEstimate()
+        rel_cov, err = self._between_jacobians(i, j, z, cov, values)
+        rel_cov = rel_cov * self.drift_scale
+        total = rel_cov + cov
+        d2 = float(err @ np.linalg.solve(total, err))
+        # drift whitened by the closure's covariance: L^-1 S L^-T, L L^T = cov
+        lc = np.linalg.cholesky(cov)
+        w = np.linalg.solve(lc, np.linalg.solve(lc, rel_cov).T)
+        lam = float(np.linalg.eigvalsh(0.5 * (w + w.T)).max())
+        k = max(self.kernel_k_min, self.gate_sigmas * math.sqrt(max(lam, 0.0)))
+        return d2, k
+
+    def add_loop_closure(
+        self, i: int, j: int, measured: ArrayLike, covariance: ArrayLike, gate: bool = True
+    ) -> LoopClosureDecision:
+        """Propose a loop closure: pose j seen from pose i is ``measured`` (3,) with
+        ``covariance`` (3, 3). Gated (unless ``gate`` is False or the graph's gate is None),
+        then added as a Huber-robust between factor. Raises :class:`GraphError` for unknown or
+        equal keys and :class:`~localization.errors.PoseError` for a bad measurement; the graph
+        is unchanged then (and when the closure is rejected)."""
+        d2, k = self.check_loop_closure(i, j, measured, covariance)
+        z = as_pose(measured, "measured").reshape(3)
+        cov = as_covariance(covariance, "loop-closure covariance")
+        if gate and self.gate_chi2 is not None and d2 > self.gate_chi2:
+            return LoopClosureDecision(
+                False, f"χ² gate: {d2:.1f} > {self.gate_chi2:.1f}", d2, k, None
+            )
+        noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(k), _gaussian(cov)
+        )
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.BetweenFactorPose2(i, j, _pose2(z), noise))
+        before = self._estimate.copy()
+        result = self._isam.update(graph, gtsam.Values())
+        idx = int(result.getNewFactorsIndices()[0])
+        for _ in range(self.extra_updates):
+            self._isam.update()
+        self.loop_closures.append(LoopClosureRecord(i, j, z, cov, k, idx))
+        correction = self._correction(before, f"loop closure {i}-{j}")
+        return LoopClosureDecision(True, "accepted", d2, k, len(self.loop_closures) - 1, correction)
+
+    def remove_loop_closures(self, closure_ids: list[int]) -> PoseCorrection | None:
+        """Remove active loop closures by id from iSAM2; :class:`GraphError` for unknown ids."""
+        for cid in closure_ids:
+            if not 0 <= cid < len(self.loop_closures) or not self.loop_closures[cid].active:
+                raise GraphError(f"no active loop closure with id {cid}")
+        if not closure_ids:
+            return None
+        before = self._estimate.copy()
+        idx = [self.loop_closures[c].isam_index for c in closure_ids]
+        self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), idx)
+        for _ in range(self.extra_updates):
+            self._isam.update()
+        for c in closure_ids:
+            self.loop_closures[c].active = False
+        return self._correction(before, f"removed loop closures {closure_ids}")
+
+    def batch_graph(self, robust: bool = False) -> tuple[gtsam.NonlinearFactorGraph, list[int]]:
+        """The whole graph as a ``NonlinearFactorGraph`` (prior, odometry, active closures;
+        closures Gaussian unless ``robust``) and the factor indices of the closures."""
+        g = gtsam.NonlinearFactorGraph()
+        g.add(gtsam.PriorFactorPose2(0, _pose2(self._initial_pose), _gaussian(self._prior_cov)))
+        for e in self._odometry:
+            g.add(gtsam.BetweenFactorPose2(e.i, e.j, _pose2(e.measured), _gaussian(e.covariance)))
+        idx = []
+        for rec in self.loop_closures:
+            if not rec.active:
+                continue
+            noise = _gaussian(rec.covariance)
+            if robust:
+                noise = gtsam.noiseModel.Robust.Create(
+                    gtsam.noiseModel.mEstimator.Huber.Create(rec.kernel_k), noise
+                )
+            idx.append(g.size())
+            g.add(gtsam.BetweenFactorPose2(rec.i, rec.j, _pose2(rec.measured), noise))
+        return g, idx
+
+    def verify_loop_closures(
+        self, min_weight: float = 0.5, inlier_chi2: float = 11.34
+    ) -> GncReport:
+        """Batch re-solve with ``GncLMOptimizer`` (TLS) from the odometry chain, prior +
+        odometry as known inliers;
+        a closure is an inlier while its cost ``0.5 r^T Σ^-1 r`` stays below
+        ``0.5 · inlier_chi2``; closures whose final GNC weight is below ``min_weight`` are
+        removed from iSAM2."""
+        active = [c for c, rec in enumerate(self.loop_closures) if rec.active]
+        if not active:
+            return GncReport([], [], {})
+        graph, idx = self.batch_graph(robust=False)
+        # start from the odometry chain: an estimate already bent by a false closure can
+        # make GNC's convex start accept it (and reject the true ones)
+        values = gtsam.Values()
+        pose = _pose2(self._initial_pose)
+        values.insert(0, pose)
+        for e in self._odometry:
+            pose = pose.compose(_pose2(e.measured))
+            values.insert(e.j, pose)
+        params = gtsam.GncLMParams()
+        params.setKnownInliers(list(range(graph.size() - len(idx))))
+        params.setVerbosityGNC(gtsam.GncLMParams.Verbosity.SILENT)
+        opt = gtsam.GncLMOptimizer(graph, values, params)
+        opt.setInlierCostThresholds(0.5 * inlier_chi2)
+        opt.optimize()
+        w = np.asarray(opt.getWeights())
+        weights = {cid: float(w[fi]) for cid, fi in zip(active, idx, strict=True)}
+        removed = [cid for cid in active if weights[cid] < min_weight]
+        kept = [cid for cid in active if weights[cid] >= min_weight]
+        correction = self.remove_loop_closures(removed) if removed else None
+        if removed:
+            logger.info("GNC removed loop closures %s", removed)
+        return GncReport(kept, removed, weights, correction)
+
+    # ------------------------------------------------------------------------------ helpers
+    @staticmethod
+    def _pose_of(values: gtsam.Values, k: int) -> list[float]:
+        p = values.atPose2(k)
+        return [p.x(), p.y(), p.theta()]
+
+    def _check_key(self, k: int, name: str) -> None:
+        if not isinstance(k, int | np.integer) or not 0 <= int(k) < self.n_poses:
+            raise GraphError(
+                f"{name}={k!r} is not a pose key (graph has keys 0..{self.n_poses - 1})"
+            )
+
+    def _check_closure_keys(self, i: int, j: int) -> None:
+        self._check_key(i, "i")
+        self._check_key(j, "j")
+        if int(i) == int(j):
+            raise GraphError(f"a loop closure needs two different poses, got {i} twice")
+
+    def _between_jacobians(
+        self, i: int, j: int, z: FloatArray, cov: FloatArray, values: gtsam.Values
+    ) -> tuple[FloatArray, FloatArray]:
+        """Relative covariance of (i, j) propagated through the between error's Jacobians,
+        and the (unwhitened) error of measurement ``z`` at ``values``."""
+        f = gtsam.BetweenFactorPose2(int(i), int(j), _pose2(z), gtsam.noiseModel.Unit.Create(3))
+        lin = f.linearize(values)
+        a, _b = lin.jacobian()
+        a = np.asarray(a)
+        keys = list(lin.keys())
+        kv = gtsam.KeyVector([int(i), int(j)])
+        jm = self._isam.jointMarginalCovariance(kv)
+        blocks = {
+            (p, q): np.asarray(jm.at(p, q)) for p in (int(i), int(j)) for q in (int(i), int(j))
+        }
+        sigma = np.block(
+            [
+                [blocks[(keys[0], keys[0])], blocks[(keys[0], keys[1])]],
+                [blocks[(keys[1], keys[0])], blocks[(keys[1], keys[1])]],
+            ]
+        )
+        rel = a @ sigma @ a.T
+        err = np.asarray(f.unwhitenedError(values))
+        del cov
+        return 0.5 * (rel + rel.T), err
+
+    def _correction(self, before: FloatArray, reason: str) -> PoseCorrection | None:
+        after = self.estimate()
+        shift = np.linalg.norm(after[: len(before), :2] - before[:, :2], axis=1)
+        if len(shift) == 0:
+            return None
+        moved = np.flatnonzero(shift > self.correction_threshold)
+        if len(moved) == 0:
+            return None
+        return PoseCorrection(after, float(shift.max()), moved.astype(np.int64), reason)

@@ -1,0 +1,565 @@
+"""The front class: :class:`Localizer` turns (depth, reported odometry) into poses.
+
+Modes (:class:`LocalizationMode`):
+
+* ``odometry`` — dead reckoning on the reported motion (the baseline; depth may be None).
+* ``icp`` — KISS-ICP odometry driven by the reported motion, with the health-check fallback.
+* ``filter`` — UKF: predict with the reported motion, update with the ICP relative pose.
+* ``pose_graph`` — ICP odometry into a GTSAM iSAM2 pose graph with verified loop closures,
+  χ²-gated drift-sized robust kernels and a GNC batch check; emits :class:`PoseCorrection`
+  when past poses move.
+
+Step ``k`` (the ``k``-th call of :meth:`Localizer.step`, from 0) estimates the pose after the
+motion ``odometry`` reported since step ``k - 1``; the first call's odometry is ignored and
+its pose is ``initial_pose``. :meth:`Localizer.trajectory` returns every step's current
+estimate (index = step).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from localization.errors import DepthError, GraphError, LocalizationConfigError, PoseError
+from localization.filter import UkfFilter
+from localization.geometry import (
+    CameraModel,
+    as_covariance,
+    as_depth,
+    as_pose,
+    se2_between,
+    se2_compose,
+    se2_rotation_jacobian,
+)
+from localization.graph import GncReport, LoopClosureDecision, PoseCorrection, PoseGraph
+from localization.loop_closure import KeyframeStore, LoopClosureParams, find_candidates
+from localization.odometry import (
+    SOURCE_PRIOR,
+    CloudParams,
+    HealthParams,
+    HealthReport,
+    KissIcpOdometry,
+    MotionNoise,
+    OdometryStep,
+)
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+
+class LocalizationMode(str, Enum):
+    """Which estimator :class:`Localizer` runs."""
+
+    ODOMETRY = "odometry"
+    ICP = "icp"
+    FILTER = "filter"
+    POSE_GRAPH = "pose_graph"
+
+    @classmethod
+    def resolve(cls, mode: LocalizationMode | str) -> LocalizationMode:
+        """Map a name (case-insensitive) or a member to the Enum; else
+        :class:`LocalizationConfigError`."""
+        if isinstance(mode, LocalizationMode):
+            return mode
+        if isinstance(mode, str):
+            try:
+                return cls(mode.strip().lower())
+            except ValueError:
+                pass
+        raise LocalizationConfigError(
+            f"unknown localization mode {mode!r}; expected one of {[m.value for m in cls]}"
+        )
+
+
+# ------------------------------------------------------------------------------------ config
+class _Section(BaseModel):
+    """A frozen pydantic section whose validation errors are :class:`LocalizationConfigError`."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    def __init__(self, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as exc:
+            raise LocalizationConfigError(f"{type(self).__name__}: {exc}") from exc
+
+
+class CloudConfig(_Section):
+    """Depth → cloud: range limits (m), pixel stride (None = width // 56, at least 1) and the
+    wall band (m above the floor) used for registration."""
+
+    min_range: float = 0.1
+    max_range: float = 10.0
+    stride: int | None = None
+    z_band: tuple[float, float] = (0.1, 2.0)
+    pool: bool = False
+
+
+class IcpConfig(_Section):
+    """KISS-ICP: map voxel (m), points per voxel, fixed kernel σ (m), iterations, tolerance."""
+
+    voxel_size: float = 0.1
+    max_points_per_voxel: int = 20
+    threshold: float = 0.1
+    coarse_thresholds: tuple[float, ...] = ()
+    heading_offsets: tuple[float, ...] = (0.1, -0.1, 0.2, -0.2, 0.3, -0.3)
+    max_iterations: int = 100
+    convergence: float = 1e-4
+
+
+class HealthConfig(_Section):
+    """Fallback thresholds (see :class:`localization.odometry.HealthParams`)."""
+
+    min_points: int = 30
+    min_normal_spread: float = 0.02
+    max_correction_m: float = 0.40
+    max_correction_rad: float = 0.40
+    max_correction_chi2: float = 16.266
+
+
+class NoiseConfig(_Section):
+    """Per-step σ (see :class:`localization.odometry.MotionNoise`)."""
+
+    prior_xy: float = 0.02
+    prior_xy_per_m: float = 0.10
+    prior_theta: float = 0.01
+    prior_theta_per_rad: float = 0.10
+    prior_theta_per_m: float = 0.02
+    icp_xy: float = 0.02
+    icp_theta: float = 0.015
+
+
+class GraphConfig(_Section):
+    """iSAM2 and loop-closure gating (see :class:`localization.graph.PoseGraph`)."""
+
+    prior_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    extra_updates: int = 2
+    gate_chi2: float | None = 16.266
+    drift_scale: float = 4.0
+    kernel_k_min: float = 3.0
+    gate_sigmas: float = 3.0
+    correction_threshold: float = 0.05
+    report_covariance: bool = True
+
+
+class LoopConfig(_Section):
+    """Loop closures: search/verification (see :class:`LoopClosureParams`) and GNC check."""
+
+    enabled: bool = True
+    min_gap: int = 20
+    radius: float = 1.5
+    max_angle: float = 1.0
+    check_every: int = 3
+    max_candidates: int = 3
+    keyframe_voxel: float = 0.08
+    min_fitness: float = 0.6
+    max_rmse: float = 0.05
+    max_correction_m: float = 0.8
+    max_correction_rad: float = 0.35
+    min_points: int = 150
+    min_normal_spread: float = 0.05
+    sigma_xy: float = 0.04
+    sigma_theta: float = 0.025
+    gnc: bool = True
+    gnc_inlier_chi2: float = 11.34
+    gnc_every: int = 30
+
+
+class FilterConfig(_Section):
+    """UKF sigma-point parameters."""
+
+    alpha: float = 0.3
+    beta: float = 2.0
+    kappa: float = 0.0
+
+
+class LocalizerConfig(_Section):
+    """Everything :class:`Localizer` needs, in sections; ``mode`` accepts a name."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+
+    mode: LocalizationMode = LocalizationMode.POSE_GRAPH
+    cloud: CloudConfig = CloudConfig()
+    icp: IcpConfig = IcpConfig()
+    health: HealthConfig = HealthConfig()
+    noise: NoiseConfig = NoiseConfig()
+    graph: GraphConfig = GraphConfig()
+    loop: LoopConfig = LoopConfig()
+    filter: FilterConfig = FilterConfig()
+
+    def __init__(self, **data: Any) -> None:
+        if "mode" in data:
+            data["mode"] = LocalizationMode.resolve(data["mode"])
+        super().__init__(**data)
+
+
+# ----------------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class LoopClosureEvent:
+    """A loop closure tried at this step: keys, verification reason, graph decision."""
+
+    i: int
+    j: int
+    verified: bool
+    reason: str
+    decision: LoopClosureDecision | None
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One :meth:`Localizer.step`: ``pose`` (3,) current estimate, ``covariance`` (3, 3) or
+    None, ``source`` ("icp", "icp_partial", "prior", "filter", "graph" …: where the step's
+    relative motion came from), ``fallback`` (why ICP was not used or only partly; None when
+    it was used or the mode does not use it), ``correction`` (past poses moved), the health
+    report of ICP (None in odometry mode), loop closures tried."""
+
+    step: int
+    pose: FloatArray
+    covariance: FloatArray | None
+    source: str
+    fallback: str | None
+    correction: PoseCorrection | None = None
+    health: HealthReport | None = None
+    loop_closures: list[LoopClosureEvent] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------- factories
+def make_odometry(config: LocalizerConfig, camera: CameraModel) -> KissIcpOdometry:
+    """KISS-ICP odometry from the config's sections."""
+    c, i, h = config.cloud, config.icp, config.health
+    stride = c.stride if c.stride is not None else max(1, camera.width // 56)
+    return KissIcpOdometry(
+        camera,
+        cloud=CloudParams(c.min_range, c.max_range, stride, c.z_band, pool=c.pool),
+        voxel_size=i.voxel_size,
+        max_points_per_voxel=i.max_points_per_voxel,
+        threshold=i.threshold,
+        max_iterations=i.max_iterations,
+        convergence=i.convergence,
+        coarse_thresholds=i.coarse_thresholds,
+        heading_offsets=i.heading_offsets,
+        health=HealthParams(**h.model_dump()),
+        noise=make_noise(config),
+    )
+
+
+def make_noise(config: LocalizerConfig) -> MotionNoise:
+    """Per-step covariances from the config."""
+    return MotionNoise(**config.noise.model_dump())
+
+
+def make_graph(config: LocalizerConfig, initial_pose: ArrayLike) -> PoseGraph:
+    """iSAM2 pose graph from the config."""
+    g = config.graph.model_dump()
+    g.pop("report_covariance")
+    return PoseGraph(initial_pose, **g)
+
+
+def make_loop_params(config: LocalizerConfig) -> LoopClosureParams:
+    """Loop-closure search/verification parameters from the config."""
+    d = config.loop.model_dump()
+    for k in ("enabled", "gnc", "gnc_inlier_chi2", "gnc_every"):
+        d.pop(k)
+    return LoopClosureParams(**d)
+
+
+# ------------------------------------------------------------------------------------- front
+class Localizer:
+    """Online localisation front end (see the module docstring).
+
+    Args:
+        config: a :class:`LocalizerConfig` (mode and sections).
+        camera: the depth camera model (intrinsics, height, ``T_base_cam``).
+        initial_pose: (3,) world pose of step 0.
+    """
+
+    def __init__(
+        self,
+        config: LocalizerConfig | None = None,
+        camera: CameraModel | None = None,
+        initial_pose: ArrayLike = (0.0, 0.0, 0.0),
+    ) -> None:
+        self.config = config or LocalizerConfig()
+        if not isinstance(self.config, LocalizerConfig):
+            raise LocalizationConfigError(f"config must be a LocalizerConfig, got {config!r}")
+        if camera is None or not isinstance(camera, CameraModel):
+            raise LocalizationConfigError(f"camera must be a CameraModel, got {camera!r}")
+        self.camera = camera
+        self.mode = LocalizationMode.resolve(self.config.mode)
+        self._initial = as_pose(initial_pose, "initial_pose").reshape(3).copy()
+        self._noise = make_noise(self.config)
+        self._odo: KissIcpOdometry | None = None
+        if self.mode is not LocalizationMode.ODOMETRY:
+            self._odo = make_odometry(self.config, camera)
+        self._filter: UkfFilter | None = None
+        if self.mode is LocalizationMode.FILTER:
+            f = self.config.filter
+            self._filter = UkfFilter(self._initial, None, f.alpha, f.beta, f.kappa)
+        self._graph: PoseGraph | None = None
+        self._keyframes: KeyframeStore | None = None
+        self._loop_params = make_loop_params(self.config)
+        if self.mode is LocalizationMode.POSE_GRAPH:
+            self._graph = make_graph(self.config, self._initial)
+            self._keyframes = KeyframeStore(self._loop_params)
+        self._poses: list[FloatArray] = []
+        self._pending_gnc = False
+        self._last_gnc = -(10**9)
+        self._cov = np.diag([1e-6, 1e-6, 1e-6])
+        self._step = 0
+
+    # --------------------------------------------------------------------------- accessors
+    @property
+    def n_steps(self) -> int:
+        """Number of steps taken so far."""
+        return self._step
+
+    @property
+    def graph(self) -> PoseGraph | None:
+        """The pose graph (``pose_graph`` mode only)."""
+        return self._graph
+
+    def trajectory(self) -> FloatArray:
+        """Current estimates (N, 3) of every step's pose (index = step)."""
+        if self._graph is not None:
+            if self._step == 0:
+                return np.zeros((0, 3))
+            return self._graph.estimate()
+        return np.array(self._poses).reshape(-1, 3)
+
+    # ------------------------------------------------------------------------------- step
+    def step(self, depth: ArrayLike | None, odometry: ArrayLike) -> StepResult:
+        """Process one observation.
+
+        Args:
+            depth: z-depth (H, W) or (H, W, 1) float32 metres, 0 = invalid; None = no depth
+                this step (dead reckoning, ``fallback = "no depth"``).
+            odometry: (3,) reported relative motion (dx, dy, dθ) since the previous step in
+                the previous base frame (ignored at step 0).
+
+        Raises :class:`~localization.errors.DepthError` (wrong shape, NaN/inf, no valid
+        return), :class:`~localization.errors.PoseError` (bad odometry) before any state
+        changes.
+        """
+        u = as_pose(odometry, "odometry").reshape(3)
+        if depth is not None:
+            d = as_depth(depth, self.camera)
+            c = self.config.cloud
+            if not np.any((d > 0) & (d >= c.min_range) & (d <= c.max_range)):
+                raise DepthError("depth has no valid return inside the range limits")
+        else:
+            d = None
+        first = self._step == 0
+        if first:
+            u = np.zeros(3)
+        if self.mode is LocalizationMode.ODOMETRY or d is None or self._odo is None:
+            res = self._step_dead_reckoning(
+                u, first, "no depth" if d is None and self._odo else None
+            )
+        else:
+            res = self._consume(self._odo.step(d, u), u, first)
+        self._step += 1
+        return res
+
+    def step_odometry(self, od: OdometryStep, odometry: ArrayLike) -> StepResult:
+        """Process one step whose ICP odometry was computed elsewhere (e.g. one
+        :class:`KissIcpOdometry` run replayed into several estimators). ``od`` must come from
+        a :class:`KissIcpOdometry` with this camera; in ``odometry`` mode it is ignored.
+        Raises :class:`~localization.errors.PoseError` on a malformed step."""
+        u = as_pose(odometry, "odometry").reshape(3)
+        as_pose(od.delta, "od.delta")
+        as_covariance(od.covariance, "od.covariance")
+        pts = np.asarray(od.points)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise PoseError(f"od.points must be (N, 3), got {pts.shape}")
+        first = self._step == 0
+        if first:
+            u = np.zeros(3)
+        if self.mode is LocalizationMode.ODOMETRY:
+            res = self._step_dead_reckoning(u, first, None)
+        else:
+            res = self._consume(od, u, first)
+        self._step += 1
+        return res
+
+    def _consume(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        if self.mode is LocalizationMode.ICP:
+            return self._step_icp(od, u, first)
+        if self.mode is LocalizationMode.FILTER:
+            return self._step_filter(od, u, first)
+        return self._step_graph(od, u, first)
+
+    def _accumulate(self, delta: FloatArray, cov: FloatArray) -> FloatArray:
+        prev = self._poses[-1]
+        new = se2_compose(prev, delta)
+        # first-order propagation of the world-frame covariance
+        c, s = math.cos(prev[2]), math.sin(prev[2])
+        jx = np.array(
+            [
+                [1.0, 0.0, -s * delta[0] - c * delta[1]],
+                [0.0, 1.0, c * delta[0] - s * delta[1]],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        ju = se2_rotation_jacobian(prev)
+        self._cov = jx @ self._cov @ jx.T + ju @ cov @ ju.T
+        self._poses.append(new)
+        return new
+
+    def _step_dead_reckoning(self, u: FloatArray, first: bool, fallback: str | None) -> StepResult:
+        if self._odo is not None:
+            self._odo.advance(u)
+        if first:
+            self._poses.append(self._initial.copy())
+            cov0 = self._graph_cov(0) if self._graph is not None else self._cov.copy()
+            return StepResult(0, self._initial.copy(), cov0, SOURCE_PRIOR, fallback)
+        cov = self._noise.prior_covariance(u)
+        if self._filter is not None:
+            self._filter.predict(u, cov)
+            pose = self._filter.pose
+            self._poses.append(pose)
+            return StepResult(self._step, pose, self._filter.covariance, SOURCE_PRIOR, fallback)
+        if self._graph is not None:
+            k = self._graph.add_odometry(u, cov)
+            return StepResult(k, self._graph.latest(), self._graph_cov(k), SOURCE_PRIOR, fallback)
+        pose = self._accumulate(u, cov)
+        return StepResult(self._step, pose, self._cov.copy(), SOURCE_PRIOR, fallback)
+
+    def _step_icp(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        if first:
+            self._poses.append(self._initial.copy())
+            return StepResult(
+                0, self._initial.copy(), self._cov.copy(), od.source, None, None, od.health
+            )
+        pose = self._accumulate(od.delta, od.covariance)
+        return StepResult(
+            self._step, pose, self._cov.copy(), od.source, od.fallback, None, od.health
+        )
+
+    def _step_filter(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        assert self._filter is not None
+        if first:
+            self._poses.append(self._initial.copy())
+            return StepResult(
+                0, self._initial.copy(), self._filter.covariance, od.source, None, None, od.health
+            )
+        self._filter.predict(u, self._noise.prior_covariance(u))
+        if od.source != SOURCE_PRIOR:
+            self._filter.update_relative(od.delta, od.covariance)
+        pose = self._filter.pose
+        self._poses.append(pose)
+        return StepResult(
+            self._step, pose, self._filter.covariance, od.source, od.fallback, None, od.health
+        )
+
+    def _graph_cov(self, key: int) -> FloatArray | None:
+        assert self._graph is not None
+        if not self.config.graph.report_covariance:
+            return None
+        # body-frame marginal → world frame
+        cov = self._graph.marginal_covariance(key)
+        j = se2_rotation_jacobian(self._graph.latest())
+        return j @ cov @ j.T
+
+    def _step_graph(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        assert self._graph is not None and self._keyframes is not None
+        if first:
+            self._keyframes.add(0, od.points, od.health.normal_spread)
+            return StepResult(
+                0, self._initial.copy(), self._graph_cov(0), od.source, None, None, od.health
+            )
+        k = self._graph.add_odometry(od.delta, od.covariance)
+        self._keyframes.add(k, od.points, od.health.normal_spread)
+        events: list[LoopClosureEvent] = []
+        correction: PoseCorrection | None = None
+        lp = self._loop_params
+        if self.config.loop.enabled and k % lp.check_every == 0 and k >= lp.min_gap:
+            events, correction = self._close_loops(k)
+        return StepResult(
+            k,
+            self._graph.latest(),
+            self._graph_cov(k),
+            od.source,
+            od.fallback,
+            correction,
+            od.health,
+            events,
+        )
+
+    def _close_loops(self, k: int) -> tuple[list[LoopClosureEvent], PoseCorrection | None]:
+        assert self._graph is not None and self._keyframes is not None
+        est = self._graph.estimate()
+        eligible = self._keyframes.eligible(len(est))
+        if not eligible[k]:
+            return [], None
+        events: list[LoopClosureEvent] = []
+        correction: PoseCorrection | None = None
+        accepted = False
+        before = est.copy()
+        for j in find_candidates(est, k, self._loop_params, eligible):
+            guess = se2_between(est[j], est[k])
+            ver = self._keyframes.verify(j, k, guess)
+            if not ver.accepted:
+                events.append(LoopClosureEvent(j, k, False, ver.reason, None))
+                continue
+            dec = self._graph.add_loop_closure(j, k, ver.measured, self._loop_params.covariance())
+            events.append(LoopClosureEvent(j, k, True, ver.reason, dec))
+            accepted |= dec.accepted
+        self._pending_gnc |= accepted
+        if (
+            self._pending_gnc
+            and self.config.loop.gnc
+            and k - self._last_gnc >= self.config.loop.gnc_every
+        ):
+            self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
+            self._pending_gnc, self._last_gnc = False, k
+            accepted = True
+        if accepted:
+            correction = self._correction_since(before, f"loop closures at step {k}")
+        return events, correction
+
+    def _correction_since(self, before: FloatArray, reason: str) -> PoseCorrection | None:
+        assert self._graph is not None
+        after = self._graph.estimate()
+        shift = np.linalg.norm(after[: len(before), :2] - before[:, :2], axis=1)
+        moved = np.flatnonzero(shift > self.config.graph.correction_threshold)
+        if len(moved) == 0:
+            return None
+        return PoseCorrection(after, float(shift.max()), moved.astype(np.int64), reason)
+
+    # ------------------------------------------------------------------------ graph extras
+    def add_loop_closure(
+        self,
+        i: int,
+        j: int,
+        measured: ArrayLike,
+        covariance: ArrayLike,
+        run_gnc: bool | None = None,
+    ) -> tuple[LoopClosureDecision, PoseCorrection | None]:
+        """Add an external loop closure (pose j seen from pose i) to the pose graph, gated as
+        verified ones are; GNC runs afterwards when the config enables it (or ``run_gnc``).
+        Raises :class:`GraphError` outside ``pose_graph`` mode or for unknown keys."""
+        if self._graph is None:
+            raise GraphError(f"loop closures need the pose_graph mode, not {self.mode.value}")
+        as_covariance(covariance, "loop-closure covariance")
+        before = self._graph.estimate()
+        dec = self._graph.add_loop_closure(i, j, measured, covariance)
+        gnc = self.config.loop.gnc if run_gnc is None else run_gnc
+        if dec.accepted and gnc:
+            self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
+        return dec, self._correction_since(before, f"external loop closure {i}-{j}")
+
+    def verify_loop_closures(self) -> GncReport:
+        """Batch GNC check of every active closure (``pose_graph`` mode)."""
+        if self._graph is None:
+            raise GraphError(f"loop closures need the pose_graph mode, not {self.mode.value}")
+        return self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)

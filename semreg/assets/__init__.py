@@ -1,0 +1,1 @@
+"""Data files shipped with semreg (the trained embedded classifier, cached prompt features)."""

@@ -1,0 +1,257 @@
+"""Configuration of the online pipeline: one pydantic model in sections, saved with every output.
+
+:class:`OnlineConfig` composes one section per stage (camera, classifier, ego mapper, global
+map, localisation, pipeline). Factories in :mod:`semreg.online.mapper` unpack it and build the
+components with plain arguments; the config that was actually used (with derived values such
+as the image size filled in) is written next to every map file and every demo output.
+
+Strategies are named by Enums with a ``resolve(str)`` class method.
+"""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from semreg.errors import ConfigError
+from semreg.geometry import (
+    DEFAULT_CAMERA_HEIGHT,
+    DEFAULT_HFOV_DEG,
+    DEFAULT_IMAGE_SIZE,
+    EGO_MAP_SIZE,
+    MAP_RESOLUTION,
+    MAX_DEPTH,
+)
+from semreg.labels import NUM_CLASSES
+
+#: Version of the config schema written into every saved config.
+CONFIG_VERSION = 1
+
+
+class _ResolvableEnum(str, Enum):
+    """A string Enum whose ``resolve`` maps a (case-insensitive) name to a member."""
+
+    @classmethod
+    def resolve(cls, value: Any) -> Any:
+        """Return the member named ``value`` (a member or its string value); else ConfigError."""
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            key = value.strip().lower().replace("-", "_")
+            for member in cls:
+                if member.value == key:
+                    return member
+        raise ConfigError(
+            f"unknown {cls.__name__} {value!r}; expected one of {[m.value for m in cls]}"
+        )
+
+
+class LocalizationMode(_ResolvableEnum):
+    """Where the pose used for mapping comes from.
+
+    ``ground_truth`` reads ``obs["pose"]`` (simulator only); ``odometry`` integrates the
+    reported odometry; ``filter`` is the UKF/EKF baseline; ``icp`` is KISS-ICP odometry;
+    ``pose_graph`` is KISS-ICP + GTSAM with loop closures and keyframe re-fusion.
+    """
+
+    GROUND_TRUTH = "ground_truth"
+    ODOMETRY = "odometry"
+    FILTER = "filter"
+    ICP = "icp"
+    POSE_GRAPH = "pose_graph"
+
+
+class FusionKind(_ResolvableEnum):
+    """Global-map fusion strategy (implemented in :mod:`semreg.maps`)."""
+
+    MOVING_AVERAGE = "moving_average"
+    BAYESIAN = "bayesian"
+    DIRICHLET = "dirichlet"
+
+
+class EgoMapperKind(_ResolvableEnum):
+    """Which egocentric mapper turns an observation into an ego map.
+
+    ``projection_soft`` paints the classifier's distribution over the depth-visible cells;
+    ``projection_argmax`` paints its one-hot argmax (the seed's first baseline row);
+    ``scene_label`` paints the frame's one label over the visible frustum (scene-classifier
+    baseline).
+    """
+
+    PROJECTION_SOFT = "projection_soft"
+    PROJECTION_ARGMAX = "projection_argmax"
+    SCENE_LABEL = "scene_label"
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class CameraConfig(_Section):
+    """Pinhole camera of the observation stream (square pixels, principal point centred);
+    ``width``/``height`` in pixels, ``hfov_deg`` degrees, ``camera_height`` metres above the
+    floor, ``max_depth`` metres. Observations of another size are refused."""
+
+    width: int = Field(default=DEFAULT_IMAGE_SIZE, gt=0)
+    height: int = Field(default=DEFAULT_IMAGE_SIZE, gt=0)
+    hfov_deg: float = Field(default=DEFAULT_HFOV_DEG, gt=0.0, lt=180.0)
+    camera_height: float = Field(default=DEFAULT_CAMERA_HEIGHT, gt=0.0)
+    max_depth: float = Field(default=MAX_DEPTH, gt=0.0)
+
+
+class ClassifierConfig(_Section):
+    """Region classifier: ``"embedded"`` (the shipped checkpoint) or a checkpoint path."""
+
+    checkpoint: str = "embedded"
+
+
+class EgoMapperConfig(_Section):
+    """Egocentric map: L x L cells of ``resolution`` metres, agent bottom-centre facing up."""
+
+    kind: EgoMapperKind = EgoMapperKind.PROJECTION_SOFT
+    map_size: int = Field(default=EGO_MAP_SIZE, gt=2)
+    resolution: float = Field(default=MAP_RESOLUTION, gt=0.0)
+    #: Heights (m above the floor) of points counted as obstacles.
+    obstacle_low: float = 0.10
+    obstacle_high: float = 1.50
+    #: Row/column subsampling of the depth image for the projection (1 = every pixel).
+    depth_stride: int = Field(default=1, ge=1)
+
+    @field_validator("kind", mode="before")
+    @classmethod
+    def _kind(cls, v: Any) -> EgoMapperKind:
+        return EgoMapperKind.resolve(v)
+
+    @field_validator("map_size")
+    @classmethod
+    def _odd(cls, v: int) -> int:
+        if v % 2 != 1:
+            raise ValueError(f"map_size must be odd (agent on the centre column), got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _band(self) -> EgoMapperConfig:
+        if not self.obstacle_low < self.obstacle_high:
+            raise ValueError(
+                f"obstacle_low < obstacle_high required, got {self.obstacle_low}, "
+                f"{self.obstacle_high}"
+            )
+        return self
+
+
+class MapConfig(_Section):
+    """Global map: ``size`` x ``size`` cells of ``resolution`` m centred on ``center``."""
+
+    size: int = Field(default=2001, gt=2)
+    resolution: float = Field(default=MAP_RESOLUTION, gt=0.0)
+    num_classes: int = Field(default=NUM_CLASSES, gt=1)
+    fusion: FusionKind = FusionKind.DIRICHLET
+    #: Keyword arguments of the fusion strategy (semreg.maps), e.g. ``{"temperature": 2.0}``.
+    fusion_params: dict[str, float | int | str | None] = Field(default_factory=dict)
+    center: tuple[float, float] = (0.0, 0.0)
+    #: Keep egocentric maps (float16) as keyframes so a pose correction can re-fuse the map;
+    #: None = only in the ``pose_graph`` localisation mode.
+    keep_keyframes: bool | None = None
+
+    @field_validator("fusion", mode="before")
+    @classmethod
+    def _fusion(cls, v: Any) -> FusionKind:
+        return FusionKind.resolve(v)
+
+
+class LocalizationConfig(_Section):
+    """Localisation mode and the threshold above which a past-pose correction re-fuses."""
+
+    mode: LocalizationMode = LocalizationMode.POSE_GRAPH
+    #: Re-fuse keyframes when the localiser reports a correction of past poses.
+    refuse_on_correction: bool = True
+    #: Sections of ``localization.LocalizerConfig`` to override, e.g. ``{"loop": {...}}``.
+    options: dict[str, dict[str, Any]] = Field(default_factory=dict)
+
+    @field_validator("mode", mode="before")
+    @classmethod
+    def _mode(cls, v: Any) -> LocalizationMode:
+        return LocalizationMode.resolve(v)
+
+
+class OnlineConfig(_Section):
+    """The whole online pipeline's configuration (saved with every output)."""
+
+    version: int = CONFIG_VERSION
+    camera: CameraConfig = CameraConfig()
+    classifier: ClassifierConfig = ClassifierConfig()
+    ego: EgoMapperConfig = EgoMapperConfig()
+    map: MapConfig = MapConfig()
+    localization: LocalizationConfig = LocalizationConfig()
+
+    @field_validator("version")
+    @classmethod
+    def _version(cls, v: int) -> int:
+        if v != CONFIG_VERSION:
+            raise ValueError(f"config version {v} is not supported (expected {CONFIG_VERSION})")
+        return v
+
+    @model_validator(mode="after")
+    def _resolutions(self) -> OnlineConfig:
+        if abs(self.ego.resolution - self.map.resolution) > 1e-9:
+            raise ValueError(
+                f"ego map resolution {self.ego.resolution} must equal the global map's "
+                f"{self.map.resolution}"
+            )
+        return self
+
+    # ------------------------------------------------------------------ construction helpers
+    @classmethod
+    def build(cls, **sections: Any) -> OnlineConfig:
+        """Build a config from section dicts/models, turning validation errors into ConfigError.
+
+        Example: ``OnlineConfig.build(map={"fusion": "bayesian"}, localization={"mode": "icp"})``.
+        """
+        try:
+            return cls.model_validate(sections)
+        except ValidationError as exc:
+            raise ConfigError(f"invalid online config: {exc}") from exc
+
+    def updated(self, **sections: dict[str, Any]) -> OnlineConfig:
+        """A copy with the given sections' fields replaced (validated), e.g.
+        ``cfg.updated(map={"fusion": "bayesian"})``."""
+        data = self.model_dump(mode="json")
+        for name, fields in sections.items():
+            if name not in data or not isinstance(data[name], dict):
+                raise ConfigError(f"unknown config section {name!r}")
+            data[name].update(fields)
+        return OnlineConfig.build(**data)
+
+    def to_json(self) -> str:
+        """The config as a JSON string (Enums as their names)."""
+        return json.dumps(self.model_dump(mode="json"), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> OnlineConfig:
+        """Parse :meth:`to_json` output; ConfigError on anything else."""
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"config is not valid JSON: {exc}") from exc
+        if not isinstance(data, dict):
+            raise ConfigError("config JSON must be an object")
+        return cls.build(**data)
+
+
+def load_config(path: str | Path) -> OnlineConfig:
+    """Read an :class:`OnlineConfig` from a JSON file written by :func:`save_config`."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file {p} does not exist")
+    return OnlineConfig.from_json(p.read_text())
+
+
+def save_config(config: OnlineConfig, path: str | Path) -> None:
+    """Write ``config`` as indented JSON, atomically."""
+    from semreg._io import atomic_write_json
+
+    atomic_write_json(path, config.model_dump(mode="json"))

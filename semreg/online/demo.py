@@ -1,0 +1,302 @@
+"""The demo behind ``make demo``: online region mapping in a house the models never saw.
+
+:func:`run_demo` runs one exploration episode in a validation-range house, clean and with the
+``seed_noisy`` preset, each with ``odometry`` and ``pose_graph`` localisation (same house,
+same seed), and writes into ``out_dir``:
+
+* ``region_<run>.png`` — predicted vs ground-truth region map with a legend;
+* ``uncertainty_<run>.png`` — the fused map's normalised entropy;
+* ``trajectory_<run>.png`` — ground truth, dead reckoning and the mapping (corrected) pose;
+* ``<run>.semreg`` — the run file (map, config, trajectories), ``<run>.json`` its result;
+* ``metrics.md`` / ``metrics.json`` — the metrics and per-stage timing tables;
+* ``config.json`` — the episode specs and online configs used;
+* ``run.json`` — the manifest that marks the folder as holding a demo run.
+
+A folder that already holds a run (or anything else) is refused unless ``overwrite=True``;
+overwriting replaces only the files a previous run listed in its manifest.
+
+This module imports the simulator and the evaluation package (it is the demo, not the
+inference path); :mod:`semreg.online.mapper` does not.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from semreg._io import atomic_write_json
+from semreg.errors import PipelineError
+
+log = logging.getLogger(__name__)
+
+#: A house seed in the validation range: the shipped classifier's dataset
+#: (outputs/dataset_cls) trains on houses 2000–2239 and validates on 1000–1059; house 1007 is
+#: 13 m x 15 m with 12 rooms.
+DEMO_HOUSE_SEED = 1007
+MANIFEST = "run.json"
+#: (noise preset, localisation mode) of the demo's four runs.
+DEMO_RUNS: tuple[tuple[str, str], ...] = (
+    ("none", "odometry"),
+    ("none", "pose_graph"),
+    ("seed_noisy", "odometry"),
+    ("seed_noisy", "pose_graph"),
+)
+
+ProgressFn = Callable[[str, int, int], None]
+
+
+@dataclass
+class DemoResult:
+    """What :func:`run_demo` wrote: summary ``rows`` (one per run), the Markdown
+    ``table``, the output ``files`` and the wall time."""
+
+    rows: list[dict[str, Any]]
+    table: str
+    files: list[Path]
+    wall_time_s: float
+    results: list[Any] = field(default_factory=list, repr=False)
+
+
+def prepare_out_dir(out_dir: str | Path, overwrite: bool = False) -> Path:
+    """Create ``out_dir`` or check it may be written: an existing run (``run.json``) or any
+    other content raises :class:`PipelineError` unless ``overwrite``; with ``overwrite`` the
+    files of the previous run (as listed in its manifest) are removed, nothing else."""
+    import json
+
+    d = Path(out_dir)
+    if d.exists() and not d.is_dir():
+        raise PipelineError(f"output path {d} exists and is not a folder")
+    if d.is_dir():
+        manifest = d / MANIFEST
+        content = [p for p in d.iterdir() if not p.name.startswith(".")]
+        if content and not overwrite:
+            what = "a previous run" if manifest.exists() else f"{len(content)} other entries"
+            raise PipelineError(
+                f"output folder {d} already holds {what}; pass --overwrite (overwrite=True) "
+                "to replace it, or choose another folder"
+            )
+        if overwrite and manifest.exists():
+            try:
+                listed = json.loads(manifest.read_text()).get("files", [])
+            except (OSError, ValueError):
+                listed = []
+            for name in listed:
+                p = d / str(name)
+                if p.is_file() and p.parent == d:
+                    p.unlink()
+            manifest.unlink()
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def write_episode_outputs(result: Any, out_dir: Path, tag: str) -> list[Path]:
+    """Figures, the run file and the result JSON of one episode; returns the paths."""
+    from evaluation import report
+    from evaluation.episodes import gt_on_frame
+
+    rmap = result.region_map
+    gt, _ = gt_on_frame(result.house, rmap.frame)
+    s = result.summary()
+    title = (
+        f"house {s['house_seed']} · noise {s['noise']} · {s['localization']} · {s['fusion']}\n"
+        f"maskAcc {100 * s['maskAcc']:.1f}% · ATE {s.get('ate', float('nan')):.2f} m"
+    )
+    files = [
+        report.save_region_comparison(rmap, gt, out_dir / f"region_{tag}.png", title),
+        report.save_uncertainty(rmap, out_dir / f"uncertainty_{tag}.png", gt, title),
+        report.save_trajectories(
+            result.trajectories, out_dir / f"trajectory_{tag}.png", rmap, gt, title
+        ),
+    ]
+    files.extend(result.save(out_dir, name=tag).values())
+    return files
+
+
+def run_demo(
+    out_dir: str | Path = "outputs/demo",
+    steps: int = 500,
+    image_size: int = 128,
+    house_seed: int = DEMO_HOUSE_SEED,
+    fusion: str = "dirichlet",
+    seed: int = 0,
+    runs: Sequence[tuple[str, str]] = DEMO_RUNS,
+    overwrite: bool = False,
+    classifier: Any = None,
+    progress: ProgressFn | None = None,
+    threads: int | None = 1,
+) -> DemoResult:
+    """Run the demo episodes and write their outputs (see the module docstring).
+
+    ``steps`` per episode and ``image_size`` (square, pixels) set the cost: the defaults
+    (500 steps, 128²) keep the four runs within a few minutes on 2 CPU cores.
+    ``progress(run_name, done, total)`` is called after every step; ``threads`` torch
+    threads during the run (:func:`torch_threads`). Returns a :class:`DemoResult`; the
+    Markdown table is also in ``metrics.md``.
+    """
+    with torch_threads(threads):
+        return _run_demo(
+            out_dir,
+            steps,
+            image_size,
+            house_seed,
+            fusion,
+            seed,
+            runs,
+            overwrite,
+            classifier,
+            progress,
+        )
+
+
+def _run_demo(
+    out_dir: str | Path,
+    steps: int,
+    image_size: int,
+    house_seed: int,
+    fusion: str,
+    seed: int,
+    runs: Sequence[tuple[str, str]],
+    overwrite: bool,
+    classifier: Any,
+    progress: ProgressFn | None,
+) -> DemoResult:
+    from evaluation import report
+    from evaluation.episodes import run_episode
+    from semreg.online.config import OnlineConfig
+    from semreg.online.mapper import load_classifier
+
+    t0 = time.perf_counter()
+    d = prepare_out_dir(out_dir, overwrite)
+    if classifier is None:
+        classifier = load_classifier(OnlineConfig())
+    files: list[Path] = []
+    rows: list[dict[str, Any]] = []
+    results: list[Any] = []
+    specs: list[dict[str, Any]] = []
+    for noise, loc in runs:
+        tag = f"{noise}_{loc}"
+        cb = None
+        if progress is not None:
+            cb = _bind(progress, tag)
+        res = run_episode(
+            house_seed,
+            steps=steps,
+            fusion=fusion,
+            noise=noise,
+            localization=loc,
+            image_size=image_size,
+            seed=seed,
+            classifier=classifier,
+            progress=cb,
+        )
+        files.extend(write_episode_outputs(res, d, tag))
+        rows.append({"run": tag, **res.summary()})
+        specs.append({"run": tag, **res.spec.model_dump(mode="json")})
+        results.append(res)
+        res.mapper = None  # free the global map before the next run
+    table = report.write_tables(rows, d, "metrics")
+    files.extend([d / "metrics.md", d / "metrics.json"])
+    atomic_write_json(d / "config.json", {"runs": specs})
+    files.append(d / "config.json")
+    wall = time.perf_counter() - t0
+    atomic_write_json(
+        d / MANIFEST,
+        {
+            "kind": "semreg.demo",
+            "format_version": 1,
+            "house_seed": house_seed,
+            "steps": steps,
+            "image_size": image_size,
+            "wall_time_s": wall,
+            "files": sorted({p.name for p in files}),
+        },
+    )
+    files.append(d / MANIFEST)
+    return DemoResult(rows=rows, table=table, files=files, wall_time_s=wall, results=results)
+
+
+def run_map(
+    out_dir: str | Path,
+    house_seed: int,
+    steps: int = 500,
+    fusion: str = "dirichlet",
+    noise: str = "none",
+    localization: str = "pose_graph",
+    image_size: int = 128,
+    seed: int = 0,
+    ego: str = "projection_soft",
+    overwrite: bool = False,
+    classifier: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+    threads: int | None = 1,
+) -> DemoResult:
+    """One mapping episode (what ``semreg map`` runs): writes the same files as one demo
+    run (tag ``map``) plus ``metrics.md/json``, ``config.json`` and the manifest."""
+    from evaluation import report
+    from evaluation.episodes import run_episode
+
+    t0 = time.perf_counter()
+    d = prepare_out_dir(out_dir, overwrite)
+    with torch_threads(threads):
+        res = run_episode(
+            house_seed,
+            steps=steps,
+            fusion=fusion,
+            noise=noise,
+            localization=localization,
+            image_size=image_size,
+            seed=seed,
+            ego=ego,
+            classifier=classifier,
+            progress=progress,
+        )
+    files = write_episode_outputs(res, d, "map")
+    rows = [{"run": "map", **res.summary()}]
+    table = report.write_tables(rows, d, "metrics")
+    atomic_write_json(d / "config.json", res.spec.model_dump(mode="json"))
+    files.extend([d / "metrics.md", d / "metrics.json", d / "config.json"])
+    wall = time.perf_counter() - t0
+    atomic_write_json(
+        d / MANIFEST,
+        {
+            "kind": "semreg.map",
+            "format_version": 1,
+            "wall_time_s": wall,
+            "files": sorted({p.name for p in files}),
+        },
+    )
+    files.append(d / MANIFEST)
+    return DemoResult(rows=rows, table=table, files=files, wall_time_s=wall, results=[res])
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run the block with ``torch.set_num_threads(n)`` (restored afterwards; None = leave).
+
+    One image per step is too small a workload for intra-op threads: on 2 shared cores one
+    thread classified a 128² view in ~7 ms, while two threads competing with the other stages
+    (and other processes) took 200–350 ms per view (measured).
+    """
+    if n is None:
+        yield
+        return
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(n)))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _bind(progress: ProgressFn, tag: str) -> Callable[[int, int], None]:
+    def cb(done: int, total: int) -> None:
+        progress(tag, done, total)
+
+    return cb

@@ -1,0 +1,162 @@
+"""The Localizer front class in every mode, on an exactly rendered box-world loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import Episode
+
+from localization import (
+    CameraModel,
+    DepthError,
+    GraphError,
+    LocalizationConfigError,
+    LocalizationMode,
+    Localizer,
+    LocalizerConfig,
+    PoseError,
+)
+from localization.geometry import se2_between
+from localization.trajectory import ate
+
+
+def _run(mode: str, ep: Episode, **cfg: object) -> tuple[Localizer, list]:
+    loc = Localizer(LocalizerConfig(mode=mode, **cfg), ep.camera, initial_pose=ep.poses[0])
+    results = []
+    for k, d in enumerate(ep.depths):
+        results.append(loc.step(d[..., None], ep.odometry[k - 1] if k else np.zeros(3)))
+    return loc, results
+
+
+@pytest.fixture(scope="module")
+def runs(box_episode: Episode) -> dict[str, tuple[Localizer, list]]:
+    return {m.value: _run(m.value, box_episode) for m in LocalizationMode}
+
+
+def test_every_mode_returns_a_full_trajectory(runs: dict, box_episode: Episode) -> None:
+    n = len(box_episode.poses)
+    for mode, (loc, results) in runs.items():
+        assert loc.trajectory().shape == (n, 3), mode
+        assert [r.step for r in results] == list(range(n))
+        np.testing.assert_allclose(results[0].pose, box_episode.poses[0])
+        for r in results:
+            assert r.pose.shape == (3,)
+            if r.covariance is not None:
+                assert r.covariance.shape == (3, 3)
+                assert np.all(np.linalg.eigvalsh(r.covariance) > 0)
+
+
+def test_accuracy_ordering(runs: dict, box_episode: Episode) -> None:
+    gt = box_episode.poses
+    err = {m: ate(loc.trajectory(), gt).rmse for m, (loc, _) in runs.items()}
+    assert err["pose_graph"] <= err["odometry"] / 3
+    assert err["icp"] <= err["odometry"] / 3
+    # on this exact-depth box loop the closures barely change an already good ICP track
+    # (measured 0.071 vs 0.064 m); they must not make it markedly worse
+    assert err["pose_graph"] <= 1.25 * err["icp"]
+    assert err["filter"] <= err["odometry"] / 2
+
+
+def test_pose_graph_closes_loops_and_reports_sources(runs: dict) -> None:
+    loc, results = runs["pose_graph"]
+    accepted = [e for r in results for e in r.loop_closures if e.decision and e.decision.accepted]
+    assert accepted, "the second lap revisits the first: closures expected"
+    assert all(e.j - e.i >= loc.config.loop.min_gap for e in accepted)
+    assert {r.source for r in results[1:]} <= {"icp", "icp_partial", "prior"}
+    for r in results:
+        assert (r.fallback is None) == (r.source == "icp") or r.step == 0
+
+
+def test_correction_event_on_a_large_shift(box_episode: Episode) -> None:
+    # ICP forced off (a correction gate nothing passes): the biased odometry drifts over one
+    # lap; a true closure back to the start must move the past poses and say so
+    ep = box_episode
+    loc = Localizer(
+        LocalizerConfig(
+            mode="pose_graph", health={"max_correction_m": 1e-6}, loop={"enabled": False}
+        ),
+        ep.camera,
+        ep.poses[0],
+    )
+    n = 81
+    for k in range(n):
+        r = loc.step(ep.depths[k], ep.odometry[k - 1] if k else np.zeros(3))
+        assert r.source == "prior"
+    drifted = loc.trajectory()
+    meas = se2_between(ep.poses[0], ep.poses[n - 1])
+    dec, ev = loc.add_loop_closure(0, n - 1, meas, np.diag([0.01**2, 0.01**2, 0.005**2]))
+    assert dec.accepted, dec.reason
+    assert ev is not None
+    assert ev.max_shift > loc.config.graph.correction_threshold
+    assert ev.poses.shape == (n, 3) and len(ev.moved) > 0
+    np.testing.assert_allclose(ev.poses, loc.trajectory())
+    assert ate(loc.trajectory(), ep.poses[:n]).rmse < ate(drifted, ep.poses[:n]).rmse
+
+
+def test_no_depth_falls_back_and_bad_inputs_raise(box_episode: Episode) -> None:
+    ep = box_episode
+    loc = Localizer(LocalizerConfig(mode="pose_graph"), ep.camera, ep.poses[0])
+    loc.step(ep.depths[0], np.zeros(3))
+    r = loc.step(None, ep.odometry[0])
+    assert r.source == "prior" and r.fallback == "no depth"
+    n = loc.n_steps
+    traj = loc.trajectory()
+    bad = ep.depths[1].copy()
+    bad[0, 0] = np.inf
+    for depth, odo, err in [
+        (bad, ep.odometry[1], DepthError),
+        (np.zeros_like(ep.depths[1]), ep.odometry[1], DepthError),
+        (ep.depths[1][:10], ep.odometry[1], DepthError),
+        (ep.depths[1], (0.0, np.nan, 0.0), PoseError),
+        (ep.depths[1], (0.0, 0.0), PoseError),
+    ]:
+        with pytest.raises(err):
+            loc.step(depth, odo)
+    assert loc.n_steps == n
+    np.testing.assert_allclose(loc.trajectory(), traj)
+    with pytest.raises(GraphError):
+        loc.add_loop_closure(0, 99, (0.0, 0.0, 0.0), np.eye(3))
+    assert loc.graph is not None and loc.graph.n_poses == n
+
+
+def test_config_errors() -> None:
+    cam = CameraModel.from_hfov(32)
+    with pytest.raises(LocalizationConfigError):
+        LocalizerConfig(mode="slam")
+    with pytest.raises(LocalizationConfigError):
+        LocalizerConfig(icp={"voxel_size": "big"})
+    with pytest.raises(LocalizationConfigError):
+        LocalizerConfig(unknown=1)
+    with pytest.raises(LocalizationConfigError):
+        Localizer(LocalizerConfig(), None)
+    assert LocalizationMode.resolve("Pose_Graph") is LocalizationMode.POSE_GRAPH
+    loc = Localizer(LocalizerConfig(mode="odometry"), cam)
+    with pytest.raises(GraphError):
+        loc.add_loop_closure(0, 1, (0.0, 0.0, 0.0), np.eye(3))
+
+
+def test_replayed_odometry_equals_direct_run(box_episode: Episode) -> None:
+    from localization.pipeline import make_odometry
+
+    ep = box_episode
+    n = 50
+    direct = Localizer(LocalizerConfig(mode="filter"), ep.camera, ep.poses[0])
+    replay = Localizer(LocalizerConfig(mode="filter"), ep.camera, ep.poses[0])
+    odo = make_odometry(replay.config, ep.camera)
+    for k in range(n):
+        u = ep.odometry[k - 1] if k else np.zeros(3)
+        a = direct.step(ep.depths[k], u)
+        b = replay.step_odometry(odo.step(ep.depths[k], u), u)
+        np.testing.assert_allclose(a.pose, b.pose)
+    np.testing.assert_allclose(direct.trajectory(), replay.trajectory())
+
+
+def test_missing_depth_keeps_the_icp_prior_in_step(box_episode: Episode) -> None:
+    ep = box_episode
+    loc = Localizer(LocalizerConfig(mode="icp"), ep.camera, ep.poses[0])
+    n = 30
+    for k in range(n):
+        u = ep.odometry[k - 1] if k else np.zeros(3)
+        loc.step(None if k in (0, 5, 6) else ep.depths[k], u)
+    err = ate(loc.trajectory(), ep.poses[:n]).rmse
+    assert err < 0.1
