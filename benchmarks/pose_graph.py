@@ -71,6 +71,9 @@ def _chain_step_times(n: int) -> np.ndarray:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     ap.add_argument("--quick", action="store_true", help="w100 instead of w10000")
+    ap.add_argument(
+        "--incremental", type=int, default=2000, help="poses fed to iSAM2 one by one (default 2000)"
+    )
     args = ap.parse_args(argv)
 
     name = "w100.graph" if args.quick else "w10000.graph"
@@ -81,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t = time.perf_counter()
     res = optimize_batch(graph, initial)
     t_lm = time.perf_counter() - t
-    n_inc = initial.size()
+    n_inc = min(initial.size(), args.incremental)
     t_inc, n = _incremental(graph, initial, n_inc)
     n_chain = 1100
     times = _chain_step_times(n_chain)

@@ -24,6 +24,7 @@ app = typer.Typer(
 _SUBAPPS: list[tuple[str, str, str]] = [
     ("semreg.sim.cli", "app", "sim"),
     ("semreg.data.cli", "app", "dataset"),
+    ("semreg.classify.cli", "app", "classify"),
 ]
 # Explicit registry of top-level commands: (module, function, command name).
 _COMMANDS: list[tuple[str, str, str]] = [

@@ -129,7 +129,7 @@ def ambiguity_sweep(
         "| --- | --- | --- | --- | --- |",
     ]
     for r in rows:
-        name = "default" if r["ambiguity"] is None else f"{r['ambiguity']:.1f}"
+        name = "default" if r["ambiguity"] is None else f"{r['ambiguity']:g}"
         lines.append(
             f"| {name} | {100 * r['trainval_acc']:.1f} | {100 * r['val_acc']:.1f} | "
             f"{100 * r['val_mean_class_acc']:.1f} | {100 * r['majority_rate']:.1f} |"

@@ -40,7 +40,7 @@ SIM_VERSION = 2
 
 #: The default of the ambiguity knob (0 = every cue tells the room, 1 = nearly uninformative).
 #: The one place to tune it; chosen so single-view classification is hard (see docs/sim.md).
-DEFAULT_AMBIGUITY = 0.45
+DEFAULT_AMBIGUITY = 0.25
 
 #: Height band (metres) in which a furniture part counts as an obstacle.
 OBSTACLE_BAND = (0.10, 1.50)

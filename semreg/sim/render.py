@@ -38,7 +38,7 @@ from semreg.sim.materials import TEX_SIZE, TEXEL_M, build_atlas
 
 #: Bump whenever rendering, textures or material distributions change (classifier checkpoints
 #: record it and refuse images of another appearance).
-APPEARANCE_VERSION = 2
+APPEARANCE_VERSION = 3
 
 _NEAR = 1e-3
 _FAR = 1e4

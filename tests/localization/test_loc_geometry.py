@@ -128,3 +128,21 @@ def test_bad_camera_raises() -> None:
         CameraModel(16, 16, 10.0, 10.0, 8.0, 8.0, T_base_cam=np.ones((4, 4)))
     with pytest.raises(PoseError):
         se2_compose((0.0, np.nan, 0.0), (0.0, 0.0, 0.0))
+
+
+def test_package_imports_without_semreg() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'semreg' or name.startswith('semreg.'):\n"
+        "            raise ImportError('semreg is off limits')\n"
+        "        return None\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import localization, localization.io, localization.trajectory, localization.synthetic\n"
+        "assert not any(m.startswith('semreg') for m in sys.modules)\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,0 +1,37 @@
+"""The synthetic-episode ATE experiment runs end to end on a tiny setting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+
+def test_tiny_localization_ate_run() -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments.localization_ate import explore_action, run_localization_ate
+
+    res = run_localization_ate(
+        n_episodes=1, steps=40, presets=("seed_noisy",), outlier_fractions=(0.0, 0.3), image_size=48
+    )
+    assert len(res.episodes) == 1
+    e = res.episodes[0]
+    assert set(e.ate) == {"dead_reckoning", "icp", "filter", "pose_graph", "pose_graph_out30"}
+    assert all(np.isfinite(v) and v >= 0 for v in e.ate.values())
+    assert e.injected["pose_graph_out30"] >= 1
+    assert "seed_noisy" in res.to_markdown()
+    assert res.to_json()["format_version"] == 1
+    # the policy turns when the view is blocked
+    state: dict = {}
+    near = np.full((16, 16), 0.3, np.float32)
+    assert explore_action(near, False, np.random.default_rng(0), state) in ("left", "right")
+
+
+def test_bad_settings_raise() -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments.localization_ate import run_localization_ate
+    from semreg.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        run_localization_ate(n_episodes=0)
+    with pytest.raises(ConfigError):
+        run_localization_ate(n_episodes=1, outlier_fractions=(1.0,))
