@@ -1,7 +1,9 @@
 """Map-layer speed: steps/s per fusion strategy and ratios measured in the same run.
 
 For each strategy (moving average, Bayesian, Dirichlet) at G = 2001, L = 101, C = 14, one
-thread (numpy/scipy single-threaded kernels, ``torch.set_num_threads(1)``):
+thread (numpy/scipy single-threaded kernels, numba kernels without ``parallel``,
+``torch.set_num_threads(1)``), for both map backends (``numba``: one fused compiled pass per
+step; ``numpy``: the reference implementation):
 
 * ms per :meth:`GlobalRegionMap.integrate` step (validation + warp + fusion), steps/s;
 * ratio to a full-map registration done the OccupancyAnticipation way (paste the ego map into
@@ -14,6 +16,9 @@ Timing protocol: CPU time of this (single-threaded) process, ``time.process_time
 waiting for a core on a shared machine does not count; a warm-up pass over the trajectory
 (touches the pages), then ``--passes`` timed passes; the reported time per step is the best
 pass's mean (least disturbed by other processes).
+
+The numba kernels are compiled (or loaded from numba's on-disk cache) before timing; that
+time is printed.
 
 Run: ``.venv/bin/python benchmarks/fusion.py [--quick]``.
 """
@@ -33,6 +38,7 @@ from numpy.typing import NDArray
 
 from semreg._io import atomic_write_json
 from semreg.maps import GlobalRegionMap, compute_warp
+from semreg.maps.fused import Backend, numba_available, warm_up
 
 FUSIONS = ("moving_average", "bayesian", "dirichlet")
 
@@ -40,6 +46,7 @@ FUSIONS = ("moving_average", "bayesian", "dirichlet")
 @dataclass
 class Row:
     fusion: str
+    backend: str
     ms_per_step: float
     steps_per_s: float
     registration_ms: float
@@ -97,9 +104,13 @@ def best_pass_ms(steps: dict[str, Callable[[int], None]], n: int, passes: int) -
     return {name: v * 1e3 for name, v in best.items()}
 
 
-def map_step(fusion: str, size: int, egos: list, poses: list) -> Callable[[int], None]:
+def map_step(
+    fusion: str, size: int, egos: list, poses: list, backend: str = "numpy"
+) -> Callable[[int], None]:
     """One :meth:`GlobalRegionMap.integrate` per call."""
-    gmap = GlobalRegionMap(size=size, num_classes=egos[0].shape[0] - 2, fusion=fusion)
+    gmap = GlobalRegionMap(
+        size=size, num_classes=egos[0].shape[0] - 2, fusion=fusion, backend=backend
+    )
 
     def step(k: int) -> None:
         gmap.integrate(egos[k % len(egos)], poses[k])
@@ -195,48 +206,53 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     egos = make_egos(rng, 4, num_classes, ego_size)
     poses = make_trajectory(rng, steps)
 
+    compile_s = warm_up(num_classes, 9)
+    backends = [b.value for b in Backend] if numba_available() else [Backend.NUMPY.value]
     full_ms = time_full_map(size, egos[0], poses[-1], reps)
     reg_ms = best_pass_ms({"reg": registration_step(size, egos, poses)}, steps, passes)["reg"]
     rows = []
     for fusion in FUSIONS:
-        times = best_pass_ms(
-            {
-                "default": map_step(fusion, size, egos, poses),
-                "large": map_step(fusion, large, egos, poses),
-                "memcpy": memcpy_step(fusion, size, egos, poses),
-            },
-            steps,
-            passes,
-        )
-        ms, ms_large, copy_ms = times["default"], times["large"], times["memcpy"]
-        rows.append(
-            Row(
-                fusion=fusion,
-                ms_per_step=ms,
-                steps_per_s=1e3 / ms,
-                registration_ms=reg_ms,
-                speedup_vs_full_map=full_ms / ms,
-                ratio_large_to_default=ms_large / ms,
-                ratio_to_memcpy=ms / copy_ms,
+        timers = {"memcpy": memcpy_step(fusion, size, egos, poses)}
+        for b in backends:
+            timers[b] = map_step(fusion, size, egos, poses, b)
+            timers[f"{b}/large"] = map_step(fusion, large, egos, poses, b)
+        times = best_pass_ms(timers, steps, passes)
+        for b in backends:
+            ms = times[b]
+            rows.append(
+                Row(
+                    fusion=fusion,
+                    backend=b,
+                    ms_per_step=ms,
+                    steps_per_s=1e3 / ms,
+                    registration_ms=reg_ms,
+                    speedup_vs_full_map=full_ms / ms,
+                    ratio_large_to_default=times[f"{b}/large"] / ms,
+                    ratio_to_memcpy=ms / times["memcpy"],
+                )
             )
-        )
     print(
         f"G={size} (large G={large}), L={ego_size}, C={num_classes}, {steps} steps x {passes} "
         f"passes, 1 thread, seed {args.seed}"
     )
+    print(f"numba kernels compiled or loaded from cache in {compile_s:.2f} s (before timing)")
     print(f"full-map affine_grid + grid_sample + moving average (OA way): {full_ms:.1f} ms/step")
-    print(f"window registration only (warp + bilinear + normalise): {reg_ms:.3f} ms/step")
+    print(f"window registration only, numpy (warp + bilinear + normalise): {reg_ms:.3f} ms/step")
     header = (
-        f"{'fusion':<16}{'ms/step':>9}{'steps/s':>9}{'x faster than full map':>24}"
-        f"{f'G{large}/G{size}':>13}{'x memcpy':>10}"
+        f"{'fusion':<16}{'backend':<8}{'ms/step':>9}{'steps/s':>9}"
+        f"{'x faster than full map':>24}{f'G{large}/G{size}':>13}{'x memcpy':>10}"
     )
     print(header)
     for r in rows:
         print(
-            f"{r.fusion:<16}{r.ms_per_step:>9.3f}{r.steps_per_s:>9.0f}"
+            f"{r.fusion:<16}{r.backend:<8}{r.ms_per_step:>9.3f}{r.steps_per_s:>9.0f}"
             f"{r.speedup_vs_full_map:>24.0f}{r.ratio_large_to_default:>13.2f}"
             f"{r.ratio_to_memcpy:>10.1f}"
         )
+    if numba_available():
+        for fusion in FUSIONS:
+            by = {r.backend: r.ms_per_step for r in rows if r.fusion == fusion}
+            print(f"{fusion}: numpy / numba step time = {by['numpy'] / by['numba']:.2f}")
     if args.json:
         atomic_write_json(
             args.json,
@@ -244,6 +260,7 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
                 "size": size,
                 "large": large,
                 "full_map_ms": full_ms,
+                "compile_s": compile_s,
                 "rows": [asdict(r) for r in rows],
             },
         )

@@ -31,6 +31,12 @@ import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from localization.consistency import (
+    CHI2_3DOF_99,
+    chain_poses,
+    max_consistent_set,
+    pairwise_consistency,
+)
 from localization.errors import GraphError, LocalizationConfigError
 from localization.geometry import as_covariance, as_pose
 
@@ -92,12 +98,15 @@ class _Edge:
 
 @dataclass(frozen=True)
 class GncReport:
-    """Batch GNC re-solve: closure ids kept and removed, GNC weights per active closure."""
+    """Batch check: closure ids kept and removed (``removed`` includes ``inconsistent``, the
+    ones the pairwise-consistency check dropped before GNC), GNC weights per closure GNC
+    saw."""
 
     kept: list[int]
     removed: list[int]
     weights: dict[int, float] = field(default_factory=dict)
     correction: PoseCorrection | None = None
+    inconsistent: list[int] = field(default_factory=list)
 
 
 def _pose2(p: FloatArray) -> gtsam.Pose2:
@@ -123,6 +132,16 @@ class PoseGraph:
             real drift; 4 doubles the σ).
         kernel_k_min, gate_sigmas: Huber threshold ``k = max(k_min, gate_sigmas·√λ_max)``.
         correction_threshold: metres a past pose must move to emit a :class:`PoseCorrection`.
+        min_drift_ratio: information-dominance test: a closure is only added when the
+            largest eigenvalue of the (scaled) drift covariance between its poses, whitened by
+            the closure's own covariance, is at least this (4 = the drift σ is at least twice
+            the closure's σ in some direction); 0 disables it.
+        pcm_chi2: χ² gate of the pairwise-consistency check
+            (:mod:`localization.consistency`); None disables it.
+        pcm_online_fraction: a new closure is rejected before it enters the graph when it is
+            inconsistent with more than this fraction of the active closures (checked once at
+            least 3 are active); the batch check (:meth:`verify_loop_closures`) keeps only
+            the largest consistent set.
     """
 
     def __init__(
@@ -137,6 +156,9 @@ class PoseGraph:
         kernel_k_min: float = 3.0,
         gate_sigmas: float = 3.0,
         correction_threshold: float = 0.05,
+        min_drift_ratio: float = 4.0,
+        pcm_chi2: float | None = CHI2_3DOF_99,
+        pcm_online_fraction: float = 0.5,
     ) -> None:
         p0 = as_pose(initial_pose, "initial_pose").reshape(3)
         if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:
@@ -152,6 +174,17 @@ class PoseGraph:
         if drift_scale <= 0 or not math.isfinite(drift_scale):
             raise LocalizationConfigError(f"drift_scale must be positive, got {drift_scale}")
         self.drift_scale = drift_scale
+        if not (min_drift_ratio >= 0 and math.isfinite(min_drift_ratio)):
+            raise LocalizationConfigError(f"min_drift_ratio must be >= 0, got {min_drift_ratio}")
+        if pcm_chi2 is not None and not pcm_chi2 > 0:
+            raise LocalizationConfigError(f"pcm_chi2 must be positive or None, got {pcm_chi2}")
+        if not 0 < pcm_online_fraction <= 1:
+            raise LocalizationConfigError(
+                f"pcm_online_fraction must be in (0, 1], got {pcm_online_fraction}"
+            )
+        self.min_drift_ratio = min_drift_ratio
+        self.pcm_chi2 = pcm_chi2
+        self.pcm_online_fraction = pcm_online_fraction
         if kernel_k_min <= 0 or gate_sigmas <= 0 or correction_threshold < 0:
             raise LocalizationConfigError("kernel_k_min, gate_sigmas must be > 0")
         params = gtsam.ISAM2Params()
@@ -175,6 +208,7 @@ class PoseGraph:
         values.insert(0, _pose2(p0))
         self._isam.update(graph, values)
         self._estimate = p0.reshape(1, 3).copy()
+        self._last_drift_ratio = 0.0
 
     # ------------------------------------------------------------------------------ queries
     @property
@@ -260,8 +294,44 @@ class PoseGraph:
         lc = np.linalg.cholesky(cov)
         w = np.linalg.solve(lc, np.linalg.solve(lc, rel_cov).T)
         lam = float(np.linalg.eigvalsh(0.5 * (w + w.T)).max())
+        self._last_drift_ratio = lam
         k = max(self.kernel_k_min, self.gate_sigmas * math.sqrt(max(lam, 0.0)))
         return d2, k
+
+    def drift_ratio(self, i: int, j: int, covariance: ArrayLike) -> float:
+        """Largest eigenvalue of the scaled drift covariance between poses i and j whitened
+        by the closure ``covariance`` (3, 3): how much more uncertain the graph's relative
+        pose is than the closure (1 = equally, in the most uncertain direction)."""
+        self.check_loop_closure(i, j, (0.0, 0.0, 0.0), covariance)
+        return self._last_drift_ratio
+
+    def consistency_with_active(
+        self, i: int, j: int, measured: ArrayLike, covariance: ArrayLike
+    ) -> tuple[int, int]:
+        """``(n_inconsistent, n_active)``: how many active closures fail the pairwise
+        consistency gate with the candidate ``(i, j, measured, covariance)``."""
+        self._check_closure_keys(i, j)
+        z = as_pose(measured, "measured").reshape(3)
+        cov = as_covariance(covariance, "loop-closure covariance")
+        act = [rec for rec in self.loop_closures if rec.active]
+        if not act or self.pcm_chi2 is None:
+            return 0, len(act)
+        d2 = self._pairwise([*act, LoopClosureRecord(int(i), int(j), z, cov, 0.0, -1)], [len(act)])
+        return int(np.sum(d2[0, :-1] > self.pcm_chi2)), len(act)
+
+    def _pairwise(self, recs: list[LoopClosureRecord], rows: list[int] | None = None) -> FloatArray:
+        chain = chain_poses(self._initial_pose, [e.measured for e in self._odometry])
+        steps = np.array([e.covariance for e in self._odometry]).reshape(-1, 3, 3)
+        return pairwise_consistency(
+            [r.i for r in recs],
+            [r.j for r in recs],
+            np.array([r.measured for r in recs]),
+            np.array([r.covariance for r in recs]),
+            chain,
+            steps,
+            self.drift_scale,
+            rows,
+        )
 
     def add_loop_closure(
         self, i: int, j: int, measured: ArrayLike, covariance: ArrayLike, gate: bool = True
@@ -272,12 +342,31 @@ class PoseGraph:
         equal keys and :class:`~localization.errors.PoseError` for a bad measurement; the graph
         is unchanged then (and when the closure is rejected)."""
         d2, k = self.check_loop_closure(i, j, measured, covariance)
+        ratio = self._last_drift_ratio
         z = as_pose(measured, "measured").reshape(3)
         cov = as_covariance(covariance, "loop-closure covariance")
         if gate and self.gate_chi2 is not None and d2 > self.gate_chi2:
             return LoopClosureDecision(
                 False, f"χ² gate: {d2:.1f} > {self.gate_chi2:.1f}", d2, k, None
             )
+        if gate and ratio < self.min_drift_ratio:
+            return LoopClosureDecision(
+                False,
+                f"no information: drift/closure ratio {ratio:.2f} < {self.min_drift_ratio}",
+                d2,
+                k,
+                None,
+            )
+        if gate and self.pcm_chi2 is not None:
+            bad, n_act = self.consistency_with_active(i, j, z, cov)
+            if n_act >= 3 and bad > self.pcm_online_fraction * n_act:
+                return LoopClosureDecision(
+                    False,
+                    f"pairwise inconsistent with {bad} of {n_act} active closures",
+                    d2,
+                    k,
+                    None,
+                )
         noise = gtsam.noiseModel.Robust.Create(
             gtsam.noiseModel.mEstimator.Huber.Create(k), _gaussian(cov)
         )
@@ -339,6 +428,18 @@ class PoseGraph:
         active = [c for c, rec in enumerate(self.loop_closures) if rec.active]
         if not active:
             return GncReport([], [], {})
+        inconsistent: list[int] = []
+        pcm_correction: PoseCorrection | None = None
+        if self.pcm_chi2 is not None and len(active) >= 2:
+            d2 = self._pairwise([self.loop_closures[c] for c in active])
+            keep = set(max_consistent_set(d2 <= self.pcm_chi2))
+            inconsistent = [c for n, c in enumerate(active) if n not in keep]
+            if inconsistent:
+                logger.info("pairwise consistency removed loop closures %s", inconsistent)
+                pcm_correction = self.remove_loop_closures(inconsistent)
+                active = [c for c in active if c not in set(inconsistent)]
+        if not active:
+            return GncReport([], inconsistent, {}, pcm_correction, inconsistent)
         graph, idx = self.batch_graph(robust=False)
         # start from the odometry chain: an estimate already bent by a false closure can
         # make GNC's convex start accept it (and reject the true ones)
@@ -361,7 +462,9 @@ class PoseGraph:
         correction = self.remove_loop_closures(removed) if removed else None
         if removed:
             logger.info("GNC removed loop closures %s", removed)
-        return GncReport(kept, removed, weights, correction)
+        if correction is None:
+            correction = pcm_correction
+        return GncReport(kept, inconsistent + removed, weights, correction, inconsistent)
 
     # ------------------------------------------------------------------------------ helpers
     @staticmethod

@@ -121,8 +121,8 @@ class LoopClosureParams:
     max_correction_rad: float = 0.35
     min_points: int = 150
     min_normal_spread: float = 0.05
-    sigma_xy: float = 0.04
-    sigma_theta: float = 0.025
+    sigma_xy: float = 0.08
+    sigma_theta: float = 0.05
 
     def __post_init__(self) -> None:
         if self.min_gap < 1 or self.check_every < 1 or self.max_candidates < 1:

@@ -149,6 +149,9 @@ class GraphConfig(_Section):
     kernel_k_min: float = 3.0
     gate_sigmas: float = 3.0
     correction_threshold: float = 0.05
+    min_drift_ratio: float = 4.0
+    pcm_chi2: float | None = 11.345
+    pcm_online_fraction: float = 0.5
     report_covariance: bool = True
 
 
@@ -168,8 +171,8 @@ class LoopConfig(_Section):
     max_correction_rad: float = 0.35
     min_points: int = 150
     min_normal_spread: float = 0.05
-    sigma_xy: float = 0.04
-    sigma_theta: float = 0.025
+    sigma_xy: float = 0.08
+    sigma_theta: float = 0.05
     gnc: bool = True
     gnc_inlier_chi2: float = 11.34
     gnc_every: int = 30

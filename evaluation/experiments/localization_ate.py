@@ -294,17 +294,18 @@ def run_localization_ate(
     image_size: int = 128,
     config: LocalizerConfig | None = None,
     progress: Any = None,
+    configs: dict[str, LocalizerConfig] | None = None,
 ) -> LocalizationAteResult:
     """Run the experiment (see the module docstring). House/episode seeds are
     ``seed * 1000 + episode``; ``progress(preset, episode, EpisodeAte)`` is called after each
-    episode when given."""
+    episode when given. ``configs`` (per preset) overrides ``config`` and the defaults."""
     from semreg.errors import ConfigError
 
     if n_episodes < 1 or steps < 10 or image_size < 16:
         raise ConfigError("need n_episodes >= 1, steps >= 10, image_size >= 16")
     if any(not 0.0 <= f < 1.0 for f in outlier_fractions):
         raise ConfigError(f"outlier fractions must be in [0, 1), got {outlier_fractions}")
-    cfgs = {p: config or default_experiment_config(p) for p in presets}
+    cfgs = {p: (configs or {}).get(p) or config or default_experiment_config(p) for p in presets}
     result = LocalizationAteResult(
         settings={
             "n_episodes": n_episodes,
@@ -362,6 +363,15 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     return LocalizerConfig()
 
 
+def earlier_settings(config: LocalizerConfig) -> LocalizerConfig:
+    """``config`` as the graph ran before the pairwise-consistency check, the information
+    test and the wider closure covariance were added (for the before/after table)."""
+    d = config.model_dump()
+    d["graph"] = {**d["graph"], "pcm_chi2": None, "min_drift_ratio": 0.0}
+    d["loop"] = {**d["loop"], "sigma_xy": 0.04, "sigma_theta": 0.025}
+    return LocalizerConfig(**d)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI: ``python -m evaluation.experiments.localization_ate [--episodes N] ...``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
@@ -372,6 +382,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--size", type=int, default=128, help="depth image side (pixels)")
     ap.add_argument("--out", type=Path, default=None, help="folder for results.json / table.md")
+    ap.add_argument(
+        "--before",
+        action="store_true",
+        help="the earlier settings: no pairwise-consistency check, no information test, "
+        "closure sigma 0.04 m / 0.025 rad",
+    )
     args = ap.parse_args(argv)
 
     def progress(preset: str, ep: int, e: EpisodeAte) -> None:
@@ -381,6 +397,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             flush=True,
         )
 
+    cfgs = None
+    if args.before:
+        cfgs = {p: earlier_settings(default_experiment_config(p)) for p in args.presets}
     res = run_localization_ate(
         args.episodes,
         args.steps,
@@ -389,6 +408,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.seed,
         args.size,
         progress=progress,
+        configs=cfgs,
     )
     table = res.to_markdown()
     print(table)

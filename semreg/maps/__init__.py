@@ -16,6 +16,7 @@ from semreg.maps.base import PROB_SUM_TOL, BaseFusion, Fusion, FusionStrategy, e
 from semreg.maps.bayesian import BayesianFusion
 from semreg.maps.config import FusionConfig, MapConfig, OccupancyConfig, build_map, load_map_config
 from semreg.maps.dirichlet import DirichletFusion, sparse_kernel
+from semreg.maps.fused import Backend, numba_available
 from semreg.maps.global_map import GlobalRegionMap, IntegrationResult
 from semreg.maps.io import (
     FORMAT_VERSION,
@@ -42,6 +43,7 @@ __all__ = [
     "FORMAT_VERSION",
     "FUSIONS",
     "PROB_SUM_TOL",
+    "Backend",
     "BaseFusion",
     "BayesianFusion",
     "DirichletFusion",
@@ -68,6 +70,7 @@ __all__ = [
     "load_map",
     "load_map_config",
     "make_fusion",
+    "numba_available",
     "read_ros_map",
     "save_map",
     "sparse_kernel",

@@ -15,6 +15,7 @@ from semreg.errors import ConfigError
 from semreg.geometry import EGO_MAP_SIZE, MAP_RESOLUTION
 from semreg.labels import NUM_CLASSES
 from semreg.maps.base import Fusion
+from semreg.maps.fused import Backend
 from semreg.maps.global_map import GlobalRegionMap
 from semreg.maps.occupancy import OccupancyMode
 
@@ -52,6 +53,8 @@ class MapConfig(BaseModel):
     ego_size: int = Field(default=EGO_MAP_SIZE, ge=1)
     explored_threshold: float = Field(default=0.5, ge=0.0, le=1.0)
     keep_keyframes: bool = False
+    #: ``numba`` | ``numpy``; None: numba when it imports (see :class:`~semreg.maps.fused.Backend`).
+    backend: Backend | None = None
     fusion: FusionConfig = Field(default_factory=FusionConfig)
     occupancy: OccupancyConfig = Field(default_factory=OccupancyConfig)
 
@@ -83,4 +86,5 @@ def build_map(config: MapConfig | dict[str, Any] | None = None) -> GlobalRegionM
         explored_threshold=cfg.explored_threshold,
         fusion_params=cfg.fusion.params,
         occupancy_params=occ,
+        backend=cfg.backend,
     )

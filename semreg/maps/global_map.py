@@ -27,17 +27,21 @@ from semreg.geometry import EGO_MAP_SIZE, MAP_RESOLUTION, GridFrame
 from semreg.labels import LABELS, NO_LABEL, colorize
 from semreg.maps.base import F32, PROB_SUM_TOL, Fusion, FusionStrategy, Index, check_float
 from semreg.maps.dirichlet import DirichletFusion
+from semreg.maps.fused import Backend, FusedStepper, supports
 from semreg.maps.keyframes import KeyframeStore, quantize
 from semreg.maps.occupancy import OccupancyLayer, OccupancyMode
 from semreg.maps.registration import (
     Warp,
+    WarpGeometry,
     Window,
+    check_ego_layout,
     check_window,
     compute_warp,
     crop_evidence,
     ego_support_window,
     validate_ego_map,
     validate_pose,
+    warp_geometry,
 )
 from semreg.maps.strategies import make_fusion
 
@@ -78,6 +82,10 @@ class GlobalRegionMap:
         fusion_params: keyword arguments of the fusion strategy (e.g. ``{"alpha0": 0.01}``).
         occupancy_params: keyword arguments of :class:`OccupancyLayer` other than the mode.
         labels: label names (default :data:`semreg.labels.LABELS` when C = 14).
+        backend: ``"numba"`` (one fused compiled pass per step, for the built-in strategies
+            except the Dirichlet spatial kernel), ``"numpy"`` (the reference implementation),
+            or None: numba when it imports, else numpy (logged, never an error). Both give
+            the same state to float32 rounding (tested to rtol 1e-5).
 
     Raises:
         MapError: on bad arguments.
@@ -97,6 +105,7 @@ class GlobalRegionMap:
         fusion_params: Mapping[str, Any] | None = None,
         occupancy_params: Mapping[str, Any] | None = None,
         labels: Sequence[str] | None = None,
+        backend: str | Backend | None = None,
     ) -> None:
         if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
             raise MapError(f"size must be a positive int, got {size!r}")
@@ -128,6 +137,8 @@ class GlobalRegionMap:
         self.keep_keyframes = bool(keep_keyframes)
         self.keyframes = KeyframeStore()
         self.num_integrated = 0
+        self.backend = Backend.resolve(backend)
+        self._stepper = FusedStepper()
         self.reset()
 
     # ----------------------------------------------------------------------- properties
@@ -180,18 +191,34 @@ class GlobalRegionMap:
                 one, a label-count mismatch, a duplicate keyframe id, or a window outside the
                 map. The map is unchanged when it raises.
         """
-        ego = validate_ego_map(ego_map, self.num_classes, self.ego_size, PROB_SUM_TOL)
+        # numba path without keyframes: one compiled pass builds the warp's input and screens
+        # the values; the numpy validator runs (and names the problem) only if it flags any.
+        preloaded = (
+            not self.keep_keyframes
+            and self.backend is Backend.NUMBA
+            and supports(self.fusion, self.occupancy_layer)
+        )
+        if preloaded:
+            ego = check_ego_layout(ego_map, self.num_classes, self.ego_size)
+            if self._stepper.load(ego, PROB_SUM_TOL):
+                validate_ego_map(ego, self.num_classes, self.ego_size, PROB_SUM_TOL)
+        else:
+            ego = validate_ego_map(ego_map, self.num_classes, self.ego_size, PROB_SUM_TOL)
         p = validate_pose(pose)
         kid: int | None = None
         if self.keep_keyframes:
             kid = self.keyframes.next_id() if keyframe_id is None else keyframe_id
             kid = self.keyframes.check_new_id(kid)
-        warp = self._warp(p)  # raises MapError if outside, before any change
+        # raises MapError if the window is outside, before any change
+        warp = self._prepare(p, self.occupancy_layer, self.fusion)
         stored = None
         if self.keep_keyframes:
             stored = quantize(ego)
             ego = stored.astype(np.float32)
-        self._apply(warp, ego, self.occupancy_layer, self.fusion)
+        if preloaded and isinstance(warp, WarpGeometry):
+            self._stepper.run(warp, self.occupancy_layer, self.fusion)
+        else:
+            self._apply(warp, ego, self.occupancy_layer, self.fusion)
         if kid is not None and stored is not None:
             self.keyframes.add(kid, stored, p)
         self.num_integrated += 1
@@ -200,8 +227,24 @@ class GlobalRegionMap:
     def _warp(self, pose: NDArray[np.float64]) -> Warp:
         return compute_warp(pose, self.frame, self.ego_size, self.resolution, self.fusion.margin)
 
-    @staticmethod
-    def _apply(warp: Warp, ego: F32, occupancy: OccupancyLayer, fusion: FusionStrategy) -> None:
+    def _prepare(
+        self, pose: NDArray[np.float64], occupancy: OccupancyLayer, fusion: FusionStrategy
+    ) -> Warp | WarpGeometry:
+        """The numba path's warp constants or the numpy path's warp matrix for ``pose``."""
+        if self.backend is Backend.NUMBA and supports(fusion, occupancy):
+            return warp_geometry(pose, self.frame, self.ego_size, self.resolution, fusion.margin)
+        return self._warp(pose)
+
+    def _apply(
+        self,
+        warp: Warp | WarpGeometry,
+        ego: F32,
+        occupancy: OccupancyLayer,
+        fusion: FusionStrategy,
+    ) -> None:
+        if isinstance(warp, WarpGeometry):
+            self._stepper.step(warp, ego, occupancy, fusion)
+            return
         evidence = warp.apply(ego)
         occupancy.integrate(warp.window, evidence)
         window = warp.window
@@ -256,7 +299,7 @@ class GlobalRegionMap:
         occupancy = self.occupancy_layer.spawn()
         occupancy.reset(self.frame.shape)
         for frame in self.keyframes:
-            warp = self._warp(new_poses[frame.id])
+            warp = self._prepare(new_poses[frame.id], occupancy, fusion)
             self._apply(warp, frame.ego_map.astype(np.float32), occupancy, fusion)
         self.fusion = fusion
         self.occupancy_layer = occupancy

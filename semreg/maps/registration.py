@@ -263,6 +263,59 @@ def check_window(window: Window, frame: GridFrame, pose: NDArray[np.float64]) ->
         )
 
 
+@dataclass(frozen=True)
+class WarpGeometry:
+    """The pose-dependent constants of the inverse warp (shared by both backends).
+
+    Attributes:
+        window: the global cells covered (checked inside the map).
+        cos, sin: ``cos θ``, ``sin θ`` snapped to 0/±1 within :data:`SNAP_EPS`.
+        scale: global / ego resolution ``k``.
+        cpx, rpy: the pose's fractional global column and row (snapped to integers).
+        ego_size: ``L``.
+
+    Global cell ``(R, C)`` maps to fractional ego cell
+    ``i = (L - 1 - k cos (C - cpx)) + (-k sin (rpy - R))``,
+    ``j = (L // 2 + k sin (C - cpx)) + (-k cos (rpy - R))`` (float64, in this order).
+    """
+
+    window: Window
+    cos: float
+    sin: float
+    scale: float
+    cpx: float
+    rpy: float
+    ego_size: int
+
+
+def warp_geometry(
+    pose: NDArray[np.float64],
+    frame: GridFrame,
+    ego_size: int,
+    ego_resolution: float | None = None,
+    pad: int = 0,
+) -> WarpGeometry:
+    """Window and constants of the inverse warp for ``pose`` (see :func:`compute_warp`).
+
+    Raises:
+        MapError: if the window leaves the global map.
+    """
+    ego_res = frame.resolution if ego_resolution is None else ego_resolution
+    window = ego_support_window(pose, frame, ego_size, ego_res, pad)
+    check_window(window, frame, pose)
+    cos, sin = _snap_unit(math.cos(float(pose[2]))), _snap_unit(math.sin(float(pose[2])))
+    res = frame.resolution
+    return WarpGeometry(
+        window=window,
+        cos=cos,
+        sin=sin,
+        scale=res / ego_res,
+        cpx=_snap_int((float(pose[0]) - frame.x0) / res),  # pose column (fractional)
+        rpy=_snap_int((frame.y0 - float(pose[1])) / res),  # pose row (fractional)
+        ego_size=int(ego_size),
+    )
+
+
 def compute_warp(
     pose: NDArray[np.float64],
     frame: GridFrame,
@@ -282,15 +335,11 @@ def compute_warp(
     Raises:
         MapError: if the window leaves the global map.
     """
-    ego_res = frame.resolution if ego_resolution is None else ego_resolution
-    window = ego_support_window(pose, frame, ego_size, ego_res, pad)
-    check_window(window, frame, pose)
+    geometry = warp_geometry(pose, frame, ego_size, ego_resolution, pad)
+    window = geometry.window
     h, w = window.shape
-    cos, sin = _snap_unit(math.cos(float(pose[2]))), _snap_unit(math.sin(float(pose[2])))
-    res = frame.resolution
-    k = res / ego_res
-    cpx = _snap_int((float(pose[0]) - frame.x0) / res)  # pose column (fractional)
-    rpy = _snap_int((frame.y0 - float(pose[1])) / res)  # pose row (fractional)
+    cos, sin, k = geometry.cos, geometry.sin, geometry.scale
+    cpx, rpy = geometry.cpx, geometry.rpy
     du = np.arange(window.c0, window.c1, dtype=np.float64) - cpx  # C - cpx, per column
     dv = rpy - np.arange(window.r0, window.r1, dtype=np.float64)  # rpy - R, per row
     # forward/res_e = k (cos du + sin dv); left/res_e = k (cos dv - sin du). Separable: a column
@@ -346,15 +395,11 @@ def validate_pose(pose: object) -> NDArray[np.float64]:
     return p
 
 
-def validate_ego_map(ego_map: object, num_classes: int, ego_size: int, tol: float) -> F32:
-    """Check an egocentric map and return it as a float32 array (no copy).
-
-    Requirements: ``numpy.ndarray`` float32 of shape ``(2 + C, L, L)``; finite; occupancy and
-    explored in ``[0, 1]``; region channels ``>= 0`` and summing to one within ``tol`` in every
-    cell whose explored probability is > 0.
+def check_ego_layout(ego_map: object, num_classes: int, ego_size: int) -> F32:
+    """The type, dtype and shape checks of :func:`validate_ego_map` (values unchecked).
 
     Raises:
-        MapError: naming the first problem found.
+        MapError: not a float32 numpy array of shape ``(2 + C, L, L)``.
     """
     if not isinstance(ego_map, np.ndarray):
         raise MapError(f"ego map must be a numpy array, got {type(ego_map).__name__}")
@@ -369,6 +414,20 @@ def validate_ego_map(ego_map: object, num_classes: int, ego_size: int, tol: floa
             f"ego map has {a.shape[0] - 2} region channels but the map has {num_classes} labels "
             f"(shape {a.shape}, expected {expect})"
         )
+    return a
+
+
+def validate_ego_map(ego_map: object, num_classes: int, ego_size: int, tol: float) -> F32:
+    """Check an egocentric map and return it as a float32 array (no copy).
+
+    Requirements: ``numpy.ndarray`` float32 of shape ``(2 + C, L, L)``; finite; occupancy and
+    explored in ``[0, 1]``; region channels ``>= 0`` and summing to one within ``tol`` in every
+    cell whose explored probability is > 0.
+
+    Raises:
+        MapError: naming the first problem found.
+    """
+    a = check_ego_layout(ego_map, num_classes, ego_size)
     lo = a.min(axis=(1, 2))
     hi = a.max(axis=(1, 2))
     # NaN propagates through min/max, so this one test also catches NaN and inf.

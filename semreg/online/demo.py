@@ -35,7 +35,7 @@ from semreg.errors import PipelineError
 log = logging.getLogger(__name__)
 
 #: A house seed in the validation range: the shipped classifier's dataset
-#: (outputs/dataset_cls) trains on houses 2000–2239 and validates on 1000–1059; house 1007 is
+#: (outputs/dataset_cls_v3) trains on houses 2000–2239 and validates on 1000–1059; house 1007 is
 #: 13 m x 15 m with 12 rooms.
 DEMO_HOUSE_SEED = 1007
 MANIFEST = "run.json"

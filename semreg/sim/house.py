@@ -39,7 +39,9 @@ from semreg.sim.materials import (
 SIM_VERSION = 2
 
 #: The default of the ambiguity knob (0 = every cue tells the room, 1 = nearly uninformative).
-#: The one place to tune it; chosen so single-view classification is hard (see docs/sim.md).
+#: The one place to tune it (changing it requires bumping APPEARANCE_VERSION). 0.25 puts the
+#: region classifier's single-view accuracy in the seed's regime (~45 %; 30 % at the former
+#: 0.45), see docs/sim.md and docs/results/classify.md.
 DEFAULT_AMBIGUITY = 0.25
 
 #: Height band (metres) in which a furniture part counts as an obstacle.

@@ -37,7 +37,7 @@ from semreg.sim.house import MAT_LIGHT, MAT_SKY, MAT_VOID, House
 from semreg.sim.materials import TEX_SIZE, TEXEL_M, build_atlas
 
 #: Bump whenever rendering, textures or material distributions change (classifier checkpoints
-#: record it and refuse images of another appearance).
+#: record it and refuse images of another appearance). 3: DEFAULT_AMBIGUITY 0.45 -> 0.25.
 APPEARANCE_VERSION = 3
 
 _NEAR = 1e-3

@@ -19,6 +19,10 @@ def test_fusion_benchmark_quick_runs(capsys) -> None:
     finally:
         sys.modules.pop("bench_fusion", None)
     rows = module.main(["--quick", "--steps", "6"])
-    assert [r.fusion for r in rows] == ["moving_average", "bayesian", "dirichlet"]
+    fusions = ["moving_average", "bayesian", "dirichlet"]
+    assert sorted({r.fusion for r in rows}) == sorted(fusions)
+    backends = {r.backend for r in rows}
+    assert "numpy" in backends and backends <= {"numpy", "numba"}
+    assert len(rows) == len(fusions) * len(backends)
     assert all(r.ms_per_step > 0 and r.speedup_vs_full_map > 0 for r in rows)
     assert "x memcpy" in capsys.readouterr().out

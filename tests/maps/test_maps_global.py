@@ -319,7 +319,8 @@ def test_fusing_only_the_seen_bounding_box_is_bit_exact(fusion: str, params: dic
     poses = trajectory(rng, 8)
     maps = []
     for crop in (True, False):
-        gmap = GlobalRegionMap(size=301, fusion=fusion, fusion_params=params)
+        # the crop belongs to the numpy path (the numba kernel skips weight-0 cells itself)
+        gmap = GlobalRegionMap(size=301, fusion=fusion, fusion_params=params, backend="numpy")
         fus = gmap.fusion
         assert isinstance(fus, BaseFusion) and fus.zero_weight_noop  # built-ins declare it
         fus.zero_weight_noop = crop

@@ -1,0 +1,227 @@
+"""Backend selection and the fused (numba) map step.
+
+The numpy implementation (:class:`~semreg.maps.registration.Warp` + the strategies'
+``integrate``) makes about 15 passes over the window per step. The ``"numba"`` backend does
+the whole step — inverse warp, bilinear gather with the validity mask, occupancy layer and
+fusion update — in one compiled pass (:mod:`semreg.maps._kernels`), for the built-in
+strategies: moving average (momentum and count), Bayesian, and Dirichlet without spatial
+kernel. Everything else (the Dirichlet spatial kernel, third-party strategies, subclasses)
+takes the numpy path, which stays the reference implementation.
+
+``Backend.resolve(None)`` is ``"numba"`` when numba imports, else ``"numpy"`` (logged, never
+an error). Kernels compile on first use and are cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from semreg.errors import MapError
+from semreg.maps.bayesian import BayesianFusion
+from semreg.maps.dirichlet import DirichletFusion
+from semreg.maps.moving_average import MovingAverageFusion
+from semreg.maps.occupancy import OccupancyLayer, OccupancyMode
+from semreg.maps.registration import WarpGeometry, padded_size
+
+log = logging.getLogger(__name__)
+
+_KERNELS: ModuleType | None = None
+_IMPORT_ERROR: str | None = None
+try:
+    from semreg.maps import _kernels as _kernel_module
+
+    _KERNELS = _kernel_module
+except Exception as exc:  # any import failure (numba missing or broken): use numpy
+    _IMPORT_ERROR = f"{type(exc).__name__}: {exc}"
+
+
+def numba_available() -> bool:
+    """True when the numba kernels imported."""
+    return _KERNELS is not None
+
+
+class Backend(str, enum.Enum):
+    """Implementation of the map step: compiled fused kernels or the numpy reference."""
+
+    NUMBA = "numba"
+    NUMPY = "numpy"
+
+    @classmethod
+    def resolve(cls, value: str | Backend | None) -> Backend:
+        """Name (case-insensitive) or member → member; None → numba if importable.
+
+        Asking for ``"numba"`` without numba logs a warning and returns NUMPY (never fails).
+
+        Raises:
+            MapError: unknown name.
+        """
+        if value is None:
+            member = cls.NUMBA
+        elif isinstance(value, Backend):
+            member = value
+        elif isinstance(value, str):
+            key = value.strip().lower()
+            found = [m for m in cls if m.value == key]
+            if not found:
+                raise MapError(
+                    f"unknown map backend {value!r}; expected one of {[m.value for m in cls]}"
+                )
+            member = found[0]
+        else:
+            raise MapError(f"backend must be a name or Backend, got {type(value).__name__}")
+        if member is cls.NUMBA and _KERNELS is None:
+            level = logging.INFO if value is None else logging.WARNING
+            log.log(level, "numba unavailable (%s); using the numpy map backend", _IMPORT_ERROR)
+            return cls.NUMPY
+        return member
+
+
+def supports(fusion: object, occupancy: object) -> bool:
+    """Whether the fused kernel implements this exact fusion + occupancy pair."""
+    if _KERNELS is None or type(occupancy) is not OccupancyLayer:
+        return False
+    if type(fusion) in (MovingAverageFusion, BayesianFusion):
+        return True
+    return type(fusion) is DirichletFusion and fusion._kernel is None
+
+
+class FusedStepper:
+    """Runs the fused kernels; owns the padded product buffer (reused across steps)."""
+
+    def __init__(self) -> None:
+        self._buffer: NDArray[np.float32] | None = None
+        self._scale: NDArray[np.float32] | None = None
+
+    def _buffers(
+        self, channels: int, ego_size: int
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        side = padded_size(ego_size)
+        if self._buffer is None or self._buffer.shape != (side, side, channels):
+            self._buffer = np.zeros((side, side, channels), dtype=np.float32)
+            self._scale = np.zeros((ego_size, ego_size), dtype=np.float32)
+        assert self._scale is not None
+        return self._buffer, self._scale
+
+    def load(self, ego: NDArray[np.float32], tol: float) -> bool:
+        """Build the padded product grid of a ``(2 + C, L, L)`` float32 ego map (layout
+        checked); True when its values may be invalid (then validate it before :meth:`run`).
+        """
+        kernels = _KERNELS
+        assert kernels is not None
+        ego = np.ascontiguousarray(ego, dtype=np.float32)
+        x, scale = self._buffers(ego.shape[0], ego.shape[1])
+        # A slightly tighter tolerance keeps the cheap test a superset of the validator's.
+        return bool(kernels.prepare_padded(ego, x, scale, np.float32(tol * (1.0 - 1e-3))))
+
+    def step(
+        self,
+        geometry: WarpGeometry,
+        ego: NDArray[np.float32],
+        occupancy: OccupancyLayer,
+        fusion: Any,
+    ) -> None:
+        """Fuse a validated ego map ``(2 + C, L, L)`` float32 placed by ``geometry`` (its
+        window already checked inside the map) into ``occupancy`` and ``fusion`` in place."""
+        self.load(ego, 0.0)
+        self.run(geometry, occupancy, fusion)
+
+    def run(self, geometry: WarpGeometry, occupancy: OccupancyLayer, fusion: Any) -> None:
+        """Fuse the ego map last given to :meth:`load` (validated) at ``geometry``."""
+        kernels = _KERNELS
+        assert kernels is not None
+        x = self._buffer
+        assert x is not None
+        f32 = np.float32
+        occ_arrays = occupancy._arrays
+        if occupancy.mode is OccupancyMode.MOVING_AVERAGE:
+            occ_mode, occ_state = kernels.OCC_MOVING_AVERAGE, occ_arrays["occupancy"]
+        else:
+            occ_mode, occ_state = kernels.OCC_LOG_ODDS, occ_arrays["log_odds"]
+        arrays = fusion._arrays
+        f0 = f1 = f2 = f32(0.0)
+        has_clamp = False
+        if type(fusion) is MovingAverageFusion:
+            state, weight = arrays["mean"], arrays["weight"]
+            if fusion.mode == "momentum":
+                kind = kernels.KIND_MOMENTUM
+                f0, f1 = f32(1.0 - fusion.momentum), f32(fusion.explored_threshold)
+            else:
+                kind = kernels.KIND_COUNT
+        elif type(fusion) is BayesianFusion:
+            kind = kernels.KIND_BAYESIAN
+            state, weight = arrays["log_posterior"], arrays["weight"]
+            f0 = f32(fusion.prob_floor)
+            f1 = f32(1.0) if fusion.temperature == 1.0 else f32(1.0 / fusion.temperature)
+            if fusion.max_log_ratio is not None:
+                has_clamp, f2 = True, f32(-fusion.max_log_ratio)
+        else:
+            kind = kernels.KIND_DIRICHLET
+            state, weight = arrays["counts"], arrays["evidence"]
+            f0 = f32(fusion.evidence_weight)
+        win = geometry.window
+        k = geometry.scale
+        kernels.fused_step(
+            x,
+            geometry.ego_size,
+            win.r0,
+            win.r1,
+            win.c0,
+            win.c1,
+            k * geometry.cos,
+            k * geometry.sin,
+            geometry.cpx,
+            geometry.rpy,
+            occ_mode,
+            occ_state,
+            occ_arrays["explored"],
+            f32(1.0 - occupancy.momentum),
+            f32(occupancy.explored_threshold),
+            f32(occupancy.eps),
+            f32(occupancy.clamp),
+            kind,
+            state,
+            weight,
+            f0,
+            f1,
+            f2,
+            has_clamp,
+        )
+
+
+def warm_up(num_classes: int = 14, ego_size: int = 9) -> float:
+    """Compile (or load from the cache) every kernel specialisation; returns seconds taken.
+
+    Returns 0.0 without numba.
+    """
+    if _KERNELS is None:
+        return 0.0
+    import time
+
+    from semreg.geometry import GridFrame
+    from semreg.maps.registration import warp_geometry
+
+    t0 = time.perf_counter()
+    frame = GridFrame.centered(4 * ego_size + 1, 0.05, (0.0, 0.0))
+    geometry = warp_geometry(np.zeros(3), frame, ego_size, 0.05)
+    ego = np.zeros((2 + num_classes, ego_size, ego_size), dtype=np.float32)
+    stepper = FusedStepper()
+    for occ_mode in ("moving_average", "log_odds"):
+        for fusion in (
+            MovingAverageFusion(num_classes),
+            BayesianFusion(num_classes, max_log_ratio=5.0),
+            DirichletFusion(num_classes),
+        ):
+            occ = OccupancyLayer(occ_mode)
+            occ.reset(frame.shape)
+            fusion.reset(frame.shape)
+            stepper.step(geometry, ego, occ, fusion)
+    return time.perf_counter() - t0
+
+
+__all__ = ["Backend", "FusedStepper", "numba_available", "supports", "warm_up"]

@@ -1,0 +1,178 @@
+"""Pairwise consistency (PCM) of loop closures and the information-dominance test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from localization.consistency import (
+    CHI2_3DOF_99,
+    chain_poses,
+    max_consistent_set,
+    pairwise_consistency,
+)
+from localization.errors import LocalizationConfigError, LoopClosureError
+from localization.geometry import se2_between, se2_integrate
+from localization.graph import PoseGraph
+
+ODO_SIG = np.array([0.02, 0.02, 0.01])
+ODO_COV = np.diag(ODO_SIG**2)
+LC_SIG = np.array([0.01, 0.01, 0.005])
+LC_COV = np.diag(LC_SIG**2)
+
+
+def _square_loop(n_side: int = 10, laps: int = 3) -> np.ndarray:
+    deltas = []
+    for _ in range(laps * 4):
+        deltas += [np.array([0.3, 0.0, 0.0])] * n_side + [np.array([0.0, 0.0, np.pi / 2])]
+    return se2_integrate((0.0, 0.0, 0.0), np.array(deltas))
+
+
+def _closures(truth: np.ndarray, rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
+    period = 44
+    j = rng.integers(period, len(truth), n)
+    i = j - period * rng.integers(1, 1 + j // period)
+    i = np.maximum(i, 0)
+    z = np.array([se2_between(truth[a], truth[b]) for a, b in zip(i, j, strict=True)])
+    return i, j, z
+
+
+def test_exact_cycles_have_zero_distance() -> None:
+    truth = _square_loop()
+    i, j, z = _closures(truth, np.random.default_rng(0), 12)
+    steps = np.repeat(ODO_COV[None], len(truth) - 1, axis=0)
+    d2 = pairwise_consistency(i, j, z, np.repeat(LC_COV[None], len(i), 0), truth, steps)
+    assert d2.shape == (12, 12)
+    np.testing.assert_allclose(d2, 0.0, atol=1e-8)
+    rows = pairwise_consistency(
+        i, j, z, np.repeat(LC_COV[None], len(i), 0), truth, steps, rows=[3, 5]
+    )
+    np.testing.assert_allclose(rows, d2[[3, 5]])
+
+
+def test_cycle_distance_is_chi2_distributed_under_the_noise_model() -> None:
+    """Monte Carlo: with odometry and closures drawn from their covariances, the cycle's
+    squared Mahalanobis distance has mean ≈ 3 (χ², 3 dof) and ≈ 1 % above the 99 % quantile."""
+    truth = _square_loop(laps=2)
+    rel = se2_between(truth[:-1], truth[1:])
+    rng = np.random.default_rng(1)
+    pairs = [((0, 44), (10, 60)), ((5, 49), (30, 80)), ((2, 88), (20, 64)), ((0, 40), (44, 84))]
+    vals = []
+    for _ in range(300):
+        chain = chain_poses(truth[0], rel + rng.normal(0, ODO_SIG, rel.shape))
+        for (i1, j1), (i2, j2) in pairs:
+            i, j = np.array([i1, i2]), np.array([j1, j2])
+            z = np.array([se2_between(truth[a], truth[b]) for a, b in zip(i, j, strict=True)])
+            z = z + rng.normal(0, LC_SIG, z.shape)
+            d2 = pairwise_consistency(
+                i,
+                j,
+                z,
+                np.repeat(LC_COV[None], 2, 0),
+                chain,
+                np.repeat(ODO_COV[None], len(rel), 0),
+            )
+            vals.append(d2[0, 1])
+    v = np.array(vals)
+    assert 2.5 < v.mean() < 3.5
+    assert np.mean(v > CHI2_3DOF_99) < 0.04
+
+
+def test_max_consistent_set_finds_a_planted_clique() -> None:
+    rng = np.random.default_rng(2)
+    m = 40
+    adj = rng.random((m, m)) < 0.3
+    adj = adj | adj.T
+    clique = rng.choice(m, 15, replace=False)
+    adj[np.ix_(clique, clique)] = True
+    assert max_consistent_set(adj) == sorted(clique.tolist())
+    with pytest.raises(LoopClosureError):
+        max_consistent_set(np.ones((3, 4), bool))
+
+
+def _graph(truth: np.ndarray, seed: int) -> PoseGraph:
+    rng = np.random.default_rng(seed)
+    g = PoseGraph(truth[0], min_drift_ratio=0.0)
+    d = se2_between(truth[:-1], truth[1:])
+    for k, dk in enumerate(d + rng.normal(0, ODO_SIG, d.shape)):
+        del k
+        g.add_odometry(dk, ODO_COV)
+    return g
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_batch_check_keeps_true_closures_and_drops_false_ones(seed: int) -> None:
+    truth = _square_loop()
+    g = _graph(truth, seed)
+    rng = np.random.default_rng(100 + seed)
+    i, j, z = _closures(truth, rng, 15)
+    true_ids: list[int] = []
+    for a, b, zz in zip(i, j, z + rng.normal(0, LC_SIG, z.shape), strict=True):
+        dec = g.add_loop_closure(int(a), int(b), zz, LC_COV, gate=False)
+        assert dec.closure_id is not None
+        true_ids.append(dec.closure_id)
+    false_ids = []
+    for _ in range(8):  # random poses, plausible-looking but wrong measurements
+        a, b = sorted(rng.choice(len(truth), 2, replace=False).tolist())
+        zz = se2_between(truth[a], truth[b]) + rng.uniform([0.4, 0.4, 0.3], [0.8, 0.8, 0.6])
+        false_ids.append(g.add_loop_closure(a, b, zz, LC_COV, gate=False).closure_id)
+    report = g.verify_loop_closures()
+    assert set(false_ids) <= set(report.removed)
+    assert set(true_ids) <= set(report.kept)
+    assert set(report.inconsistent) <= set(false_ids) and report.inconsistent
+    # the same graph with only the true closures
+    clean = _graph(truth, seed)
+    for cid in true_ids:
+        rec = g.loop_closures[cid]
+        clean.add_loop_closure(rec.i, rec.j, rec.measured, rec.covariance, gate=False)
+    err = np.linalg.norm(g.estimate()[:, :2] - truth[:, :2], axis=1).max()
+    err_clean = np.linalg.norm(clean.estimate()[:, :2] - truth[:, :2], axis=1).max()
+    assert err <= 1.05 * err_clean + 1e-3
+
+
+def test_online_check_counts_inconsistent_active_closures() -> None:
+    truth = _square_loop()
+    g = _graph(truth, 3)
+    rng = np.random.default_rng(4)
+    i, j, z = _closures(truth, rng, 6)
+    for a, b, zz in zip(i, j, z, strict=True):
+        assert g.add_loop_closure(int(a), int(b), zz, LC_COV, gate=False).accepted
+    good = se2_between(truth[20], truth[108])
+    assert g.consistency_with_active(20, 108, good, LC_COV) == (0, 6)
+    bad, n = g.consistency_with_active(20, 108, good + np.array([0.5, -0.4, 0.3]), LC_COV)
+    assert n == 6 and bad >= 1
+    gross, _ = g.consistency_with_active(20, 108, good + np.array([2.0, -1.5, 1.2]), LC_COV)
+    assert gross == 6
+
+
+def test_closure_less_certain_than_the_drift_is_not_added() -> None:
+    truth = _square_loop()
+    g = _graph(truth, 5)
+    z = se2_between(truth[80], truth[84])
+    vague = np.diag([0.5**2, 0.5**2, 0.3**2])  # much noisier than 4 steps of drift
+    g.min_drift_ratio = PoseGraph(truth[0]).min_drift_ratio  # the default
+    assert g.min_drift_ratio > 0
+    assert g.drift_ratio(80, 84, vague) < g.min_drift_ratio
+    n, est = len(g.loop_closures), g.estimate()
+    dec = g.add_loop_closure(80, 84, z, vague)
+    assert not dec.accepted and "information" in dec.reason
+    assert len(g.loop_closures) == n
+    np.testing.assert_allclose(g.estimate(), est)
+    # the same relative pose measured precisely, across a long loop, does carry information
+    z_far = se2_between(truth[0], truth[88])
+    assert g.drift_ratio(0, 88, LC_COV) > g.min_drift_ratio
+    assert g.add_loop_closure(0, 88, z_far, LC_COV).accepted
+
+
+def test_bad_consistency_input_raises() -> None:
+    truth = _square_loop(laps=1)
+    steps = np.repeat(ODO_COV[None], len(truth) - 1, axis=0)
+    cov = np.repeat(LC_COV[None], 2, 0)
+    with pytest.raises(LoopClosureError):
+        pairwise_consistency([0, 1], [5, len(truth)], np.zeros((2, 3)), cov, truth, steps)
+    with pytest.raises(LoopClosureError):
+        pairwise_consistency([0, 1], [5, 6], np.zeros((2, 3)), cov, truth, steps[:-1])
+    with pytest.raises(LocalizationConfigError):
+        PoseGraph(min_drift_ratio=-1.0)
+    with pytest.raises(LocalizationConfigError):
+        PoseGraph(pcm_chi2=0.0)
