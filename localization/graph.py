@@ -201,6 +201,7 @@ class PoseGraph:
         self._prior_cov = np.diag(np.square(np.asarray(prior_sigmas, dtype=np.float64)))
         self._initial_pose = p0
         self._odometry: list[_Edge] = []
+        self._chain: list[FloatArray] = [p0.copy()]  # dead-reckoned odometry chain
         self.loop_closures: list[LoopClosureRecord] = []
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose2(0, _pose2(p0), _gaussian(self._prior_cov)))
@@ -273,6 +274,7 @@ class PoseGraph:
         values.insert(k, _pose2(init))
         self._isam.update(graph, values)
         self._odometry.append(_Edge(k - 1, k, d, cov))
+        self._chain.append(chain_poses(self._chain[-1], d.reshape(1, 3))[1])
         latest = self._isam.calculateEstimatePose2(k)
         self._estimate = np.vstack([self._estimate, [latest.x(), latest.y(), latest.theta()]])
         return k
@@ -320,7 +322,7 @@ class PoseGraph:
         return int(np.sum(d2[0, :-1] > self.pcm_chi2)), len(act)
 
     def _pairwise(self, recs: list[LoopClosureRecord], rows: list[int] | None = None) -> FloatArray:
-        chain = chain_poses(self._initial_pose, [e.measured for e in self._odometry])
+        chain = np.array(self._chain)
         steps = np.array([e.covariance for e in self._odometry]).reshape(-1, 3, 3)
         return pairwise_consistency(
             [r.i for r in recs],

@@ -180,3 +180,40 @@ def test_backend_from_config() -> None:
     assert build_map({"size": 101, "backend": "numpy"}).backend is Backend.NUMPY
     with pytest.raises(ConfigError):
         build_map({"size": 101, "backend": "cuda"})
+
+
+@needs_numba
+def test_numba_value_screen_matches_the_validator_at_the_tolerance() -> None:
+    """Without keyframes the numba path screens values in its compiled pass and calls the
+    numpy validator only when flagged: acceptance must be the validator's, at the boundary."""
+    from semreg.maps import PROB_SUM_TOL
+
+    rng = np.random.default_rng(4)
+    base = random_ego(rng)
+    base[1, 10, 10] = 1.0
+    cases = []
+    for factor, ok in [(0.5, True), (0.99, True), (1.01, False), (3.0, False)]:
+        ego = base.copy()
+        ego[2, 10, 10] += np.float32(factor * PROB_SUM_TOL)
+        cases.append((ego, ok))
+    unexplored = base.copy()
+    unexplored[1, 10, 10] = 0.0
+    unexplored[2:, 10, 10] = 0.3  # sums to 4.2, but unexplored: allowed
+    cases.append((unexplored, True))
+    for ch, value in [(0, 1.0001), (1, -1e-6), (5, np.inf), (7, -0.0)]:
+        ego = base.copy()
+        ego[ch, 20, 20] = value
+        cases.append((ego, ch == 7))
+    for ego, ok in cases:
+        ref = GlobalRegionMap(size=301, backend="numpy")
+        fast = GlobalRegionMap(size=301, backend="numba")
+        before = state_digest(fast)
+        if ok:
+            ref.integrate(ego, np.zeros(3))
+            fast.integrate(ego, np.zeros(3))
+            np.testing.assert_allclose(fast.probabilities(), ref.probabilities(), atol=1e-6)
+        else:
+            for gmap in (ref, fast):
+                with pytest.raises(MapError):
+                    gmap.integrate(ego, np.zeros(3))
+            assert state_digest(fast) == before
