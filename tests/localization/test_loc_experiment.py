@@ -35,3 +35,27 @@ def test_bad_settings_raise() -> None:
         run_localization_ate(n_episodes=0)
     with pytest.raises(ConfigError):
         run_localization_ate(n_episodes=1, outlier_fractions=(1.0,))
+
+
+def test_before_settings_switch_the_new_checks_off() -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments.localization_ate import (
+        default_experiment_config,
+        earlier_settings,
+        run_localization_ate,
+    )
+
+    cur = default_experiment_config("seed_noisy")
+    old = earlier_settings(cur)
+    assert cur.graph.pcm_chi2 is not None and cur.graph.min_drift_ratio > 0
+    assert old.graph.pcm_chi2 is None and old.graph.min_drift_ratio == 0
+    assert old.loop.sigma_xy < cur.loop.sigma_xy and old.noise == cur.noise
+    res = run_localization_ate(
+        n_episodes=1,
+        steps=30,
+        presets=("seed_noisy",),
+        outlier_fractions=(0.0,),
+        image_size=32,
+        configs={"seed_noisy": old},
+    )
+    assert res.settings["config"]["seed_noisy"]["graph"]["pcm_chi2"] is None
