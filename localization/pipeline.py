@@ -159,20 +159,21 @@ class LoopConfig(_Section):
     """Loop closures: search/verification (see :class:`LoopClosureParams`) and GNC check."""
 
     enabled: bool = True
-    min_gap: int = 20
-    radius: float = 1.5
-    max_angle: float = 1.0
-    check_every: int = 3
-    max_candidates: int = 3
-    keyframe_voxel: float = 0.08
-    min_fitness: float = 0.6
-    max_rmse: float = 0.05
-    max_correction_m: float = 0.8
-    max_correction_rad: float = 0.35
-    min_points: int = 150
-    min_normal_spread: float = 0.05
-    sigma_xy: float = 0.08
-    sigma_theta: float = 0.05
+    # Defaults come from the component so the two cannot drift apart.
+    min_gap: int = LoopClosureParams.min_gap
+    radius: float = LoopClosureParams.radius
+    max_angle: float = LoopClosureParams.max_angle
+    check_every: int = LoopClosureParams.check_every
+    max_candidates: int = LoopClosureParams.max_candidates
+    keyframe_voxel: float = LoopClosureParams.keyframe_voxel
+    min_fitness: float = LoopClosureParams.min_fitness
+    max_rmse: float = LoopClosureParams.max_rmse
+    max_correction_m: float = LoopClosureParams.max_correction_m
+    max_correction_rad: float = LoopClosureParams.max_correction_rad
+    min_points: int = LoopClosureParams.min_points
+    min_normal_spread: float = LoopClosureParams.min_normal_spread
+    sigma_xy: float = LoopClosureParams.sigma_xy
+    sigma_theta: float = LoopClosureParams.sigma_theta
     gnc: bool = True
     gnc_inlier_chi2: float = 11.34
     gnc_every: int = 30
