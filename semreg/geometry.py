@@ -56,6 +56,28 @@ def as_pose(pose: ArrayLike, name: str = "pose") -> FloatArray:
     return p
 
 
+def check_vec3(
+    value: object,
+    name: str = "pose",
+    error: type[Exception] = GeometryError,
+    components: str = "(x, y, theta)",
+) -> FloatArray:
+    """Return ``value`` as a finite ``(3,)`` float64 array (a pose or a relative motion).
+
+    Raises ``error`` (a SemregError subclass of the caller's area) naming ``name`` when the
+    value is not numeric, not of shape (3,), or not finite.
+    """
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be numeric {components}, got {value!r}") from exc
+    if v.shape != (3,):
+        raise error(f"{name} must have shape (3,) = {components}, got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise error(f"{name} must be finite, got {v.tolist()}")
+    return v
+
+
 def se2_compose(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """Compose poses: ``a ⊕ b`` (b expressed in a's frame). Shapes (..., 3) broadcast."""
     pa, pb = as_pose(a, "a"), as_pose(b, "b")

@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from semreg.errors import MapError
-from semreg.geometry import GridFrame
+from semreg.geometry import GridFrame, check_vec3
 
 F32 = NDArray[np.float32]
 
@@ -384,15 +384,7 @@ def compute_warp(
 
 def validate_pose(pose: object) -> NDArray[np.float64]:
     """Return ``pose`` as a ``(3,)`` float64 ``(x, y, θ)``; :class:`MapError` if malformed."""
-    try:
-        p = np.asarray(pose, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise MapError(f"pose must be numeric (x, y, theta), got {pose!r}") from exc
-    if p.shape != (3,):
-        raise MapError(f"pose must have shape (3,) = (x, y, theta), got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise MapError(f"pose must be finite, got {p.tolist()}")
-    return p
+    return check_vec3(pose, "pose", MapError)
 
 
 def check_ego_layout(ego_map: object, num_classes: int, ego_size: int) -> F32:

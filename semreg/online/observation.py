@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from semreg.errors import PipelineError
+from semreg.geometry import check_vec3
 
 #: Commanded relative motion (dx m, dy m, dθ rad, base frame) per action name.
 COMMANDED_DELTAS: dict[str, tuple[float, float, float]] = {
@@ -54,15 +55,7 @@ class Observation:
 
 
 def _vec3(value: Any, key: str) -> NDArray[np.float64]:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise PipelineError(f"observation[{key!r}] is not numeric: {exc}") from exc
-    if arr.shape != (3,):
-        raise PipelineError(f"observation[{key!r}] must have shape (3,), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise PipelineError(f"observation[{key!r}] must be finite, got {arr}")
-    return arr
+    return check_vec3(value, f"observation[{key!r}]", PipelineError)
 
 
 def validate_observation(

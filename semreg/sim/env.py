@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from semreg.errors import SimError
-from semreg.geometry import Intrinsics, se2_between, se2_compose, wrap_angle
+from semreg.geometry import Intrinsics, check_vec3, se2_between, se2_compose, wrap_angle
 from semreg.sim.actions import Action
 from semreg.sim.house import House
 from semreg.sim.noise import NoiseConfig, NoiseModels, resolve_noise
@@ -135,14 +135,7 @@ class Env:
         return self._step
 
     def _check_pose(self, start_pose: ArrayLike) -> NDArray[np.float64]:
-        try:
-            p = np.asarray(start_pose, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise SimError(f"start pose must be numeric (x, y, theta), got {start_pose!r}") from exc
-        if p.shape != (3,):
-            raise SimError(f"start pose must have shape (3,) = (x, y, theta), got {p.shape}")
-        if not np.all(np.isfinite(p)):
-            raise SimError(f"start pose must be finite, got {p.tolist()}")
+        p = check_vec3(start_pose, "start pose", SimError)
         if self.house.room_at(p[None, :2])[0] < 0:
             raise SimError(f"start pose {p[:2].tolist()} is outside the house (or in a wall)")
         if not self.house.is_free(p[None, :2])[0]:

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr, ndtri
 
 from semreg.errors import NoiseError
+from semreg.geometry import check_vec3
 from semreg.sim.actions import Action
 
 FloatArray = NDArray[np.float64]
@@ -123,15 +124,7 @@ def check_scalar(value: object, name: str, *, minimum: float = 0.0) -> float:
 
 def check_delta(delta: ArrayLike, name: str = "executed_delta") -> FloatArray:
     """A finite relative motion of shape (3,) as float64, else NoiseError."""
-    try:
-        d = np.asarray(delta, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise NoiseError(f"{name} must be numeric (dx, dy, dtheta), got {delta!r}") from exc
-    if d.shape != (3,):
-        raise NoiseError(f"{name} must have shape (3,) = (dx, dy, dtheta), got {d.shape}")
-    if not np.all(np.isfinite(d)):
-        raise NoiseError(f"{name} must be finite, got {d}")
-    return d
+    return check_vec3(delta, name, NoiseError, "(dx, dy, dtheta)")
 
 
 def check_depth(depth: object) -> NDArray[np.float32]:

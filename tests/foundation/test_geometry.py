@@ -160,3 +160,16 @@ def test_projection_floor_is_free_explored() -> None:
     ego = project_depth_to_egocentric(depth, k)
     assert ego[0].sum() == 0
     assert ego[1].sum() > 50
+
+
+def test_check_vec3_raises_the_callers_error_type() -> None:
+    from semreg.errors import MapError
+    from semreg.geometry import check_vec3
+
+    np.testing.assert_array_equal(check_vec3([1, 2, 3]), [1.0, 2.0, 3.0])
+    with pytest.raises(MapError, match="shape"):
+        check_vec3([1, 2], "pose", MapError)
+    with pytest.raises(MapError, match="finite"):
+        check_vec3([1, np.inf, 0], "pose", MapError)
+    with pytest.raises(GeometryError, match="numeric"):
+        check_vec3(["a", "b", "c"], "delta")
