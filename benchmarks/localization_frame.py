@@ -1,6 +1,7 @@
-"""Per-frame cost of localisation on 224² depth, one core: KISS-ICP odometry alone, the pose
-graph update alone, and the full ``Localizer.step`` in ``pose_graph`` mode (which also runs
-the loop-closure search every few steps and the marginal covariance).
+"""Per-frame cost of localisation on 224² depth, one core: odometry alone with each
+registration backend (KISS-ICP, planar point-to-line), the pose graph update alone, and the
+full ``Localizer.step`` in ``pose_graph`` mode with each backend (which also runs the
+loop-closure search every few steps and the marginal covariance).
 
 Frames come from the embedded house simulator (``semreg.sim``, ``seed_noisy``) when it is
 importable, else from :mod:`localization.synthetic`'s box world.
@@ -69,6 +70,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         t = time.perf_counter()
         loc.step(d, odo[k])
         t_full.append(time.perf_counter() - t)
+    pcfg = LocalizerConfig(mode="pose_graph", icp={"backend": "planar"})
+    po = make_odometry(pcfg, cam)
+    t_podo = []
+    for k, d in enumerate(depths):
+        t = time.perf_counter()
+        po.step(d, odo[k])
+        t_podo.append(time.perf_counter() - t)
+    ploc = Localizer(pcfg, cam, (0.0, 0.0, 0.0))
+    t_pfull = []
+    for k, d in enumerate(depths):
+        t = time.perf_counter()
+        ploc.step(d, odo[k])
+        t_pfull.append(time.perf_counter() - t)
     loc_nc = Localizer(
         LocalizerConfig(mode="pose_graph", graph={"report_covariance": False}), cam, (0.0, 0.0, 0.0)
     )
@@ -92,6 +106,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("  without marginal covariance, median", f"{ms(t_nc):.2f} ms"),
         ("odometry share of the full step (median)", f"{ms(t_odo) / ms(t_full):.2f}"),
         ("target: full step median <= 15 ms", "met" if ms(t_full) <= 15.0 else "NOT met"),
+        (
+            "planar odometry (depth -> delta), median / p90",
+            f"{ms(t_podo):.2f} / {ms(t_podo, 90):.2f} ms",
+        ),
+        (
+            "Localizer.step pose_graph, planar, median / p90",
+            f"{ms(t_pfull):.2f} / {ms(t_pfull, 90):.2f} ms",
+        ),
+        ("planar / KISS-ICP odometry time (median)", f"{ms(t_podo) / ms(t_odo):.2f}"),
+        ("target (planar): full step median <= 15 ms", "met" if ms(t_pfull) <= 15.0 else "NOT met"),
     ]
     w = max(len(r[0]) for r in rows)
     for label, value in rows:

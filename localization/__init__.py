@@ -32,6 +32,7 @@ from localization.pipeline import (
     LoopClosureEvent,
     StepResult,
 )
+from localization.planar import PlanarParams, PlanarScanOdometry
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
@@ -48,6 +49,8 @@ __all__ = [
     "LocalizerConfig",
     "LoopClosureError",
     "LoopClosureEvent",
+    "PlanarParams",
+    "PlanarScanOdometry",
     "PoseCorrection",
     "PoseError",
     "PoseGraph",

@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from localization.errors import LocalizationConfigError, LoopClosureError
 from localization.geometry import as_pose, se2_between, se2_compose, voxel_downsample, wrap_angle
+from localization.planar import Scan2D, register_scans
 
 FloatArray = NDArray[np.float64]
 
@@ -181,6 +182,7 @@ class KeyframeStore:
         self._clouds: dict[int, FloatArray] = {}
         self._spread: dict[int, float] = {}
         self._trees: dict[int, cKDTree] = {}
+        self._scans: dict[int, Scan2D] = {}
 
     def __contains__(self, key: int) -> bool:
         return key in self._clouds
@@ -188,11 +190,16 @@ class KeyframeStore:
     def __len__(self) -> int:
         return len(self._clouds)
 
-    def add(self, key: int, points: ArrayLike, spread: float) -> None:
-        """Store ``points`` (N, 3) base frame for ``key`` (downsampled to ``keyframe_voxel``)."""
+    def add(self, key: int, points: ArrayLike, spread: float, scan: Scan2D | None = None) -> None:
+        """Store ``points`` (N, 3) base frame for ``key`` (downsampled to ``keyframe_voxel``)
+        and, when given, the frame's planar scan: a pair of keys that both have one is
+        verified by point-to-line registration (:func:`localization.planar.register_scans`)
+        instead of point-to-point ICP on the clouds."""
         p = _as_cloud(points, "points")
         self._clouds[int(key)] = voxel_downsample(p, self.params.keyframe_voxel)
         self._spread[int(key)] = float(spread)
+        if scan is not None:
+            self._scans[int(key)] = scan
 
     def eligible(self, n: int) -> NDArray[np.bool_]:
         """(n,) mask of keys with a usable keyframe (enough points, two-direction geometry)."""
@@ -215,9 +222,13 @@ class KeyframeStore:
         g = as_pose(guess, "guess").reshape(3)
         if len(ci) < p.min_points or len(cj) < p.min_points:
             return Verification(i, j, g, False, "too few keyframe points", None)
-        if i not in self._trees:
-            self._trees[i] = cKDTree(ci)
-        res = icp_se2(cj, ci, g, target_tree=self._trees[i])
+        if i in self._scans and j in self._scans:
+            pose, info, frac, rmse = register_scans(self._scans[j], self._scans[i], g)
+            res = IcpResult(pose, frac if info.any() else 0.0, rmse, 0, len(self._scans[j]))
+        else:
+            if i not in self._trees:
+                self._trees[i] = cKDTree(ci)
+            res = icp_se2(cj, ci, g, target_tree=self._trees[i])
         corr = se2_between(g, res.pose)
         if res.fitness < p.min_fitness:
             return Verification(

@@ -27,11 +27,13 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from localization.calibration import CalibrationParams, OdometerCalibration
 from localization.errors import DepthError, LocalizationConfigError
 from localization.geometry import (
     CameraModel,
@@ -221,8 +223,11 @@ class HealthReport:
 class OdometryStep:
     """One odometry step: relative motion ``delta`` (3,) in the previous base frame, its
     (3, 3) covariance, ``source`` ("icp", "icp_partial" or "prior"), ``fallback`` (why ICP
-    was not used, or only partly, or None), the health report, and the frame's base-frame
-    cloud (N, 3) for loop closure."""
+    was not used, or only partly, or None), the health report, the frame's base-frame
+    cloud (N, 3) for loop closure, and the prior the step used: the reported motion after
+    the odometer calibration (:mod:`localization.calibration`) and its (3, 3) covariance;
+    ``scan`` is the planar backend's :class:`~localization.planar.Scan2D` of the frame (None
+    from KISS-ICP), which loop closures then verify by point-to-line registration."""
 
     delta: FloatArray
     covariance: FloatArray
@@ -230,6 +235,9 @@ class OdometryStep:
     fallback: str | None
     health: HealthReport
     points: FloatArray
+    prior: FloatArray | None = None
+    prior_covariance: FloatArray | None = None
+    scan: Any = None
 
 
 @dataclass(frozen=True)
@@ -285,6 +293,20 @@ class RecentCloud:
         return best, best_fit
 
 
+def calibrated_prior(
+    calibration: OdometerCalibration | None, noise: MotionNoise, odometry: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """The prior of a step: the reported motion (3,) corrected by the calibration (when it
+    is calibrated) and its (3, 3) covariance — the calibration's once calibrated, else
+    :meth:`MotionNoise.prior_covariance`. Raises :class:`PoseError` on a bad motion."""
+    raw = as_pose(odometry, "odometry").reshape(3)
+    if calibration is None or not calibration.calibrated:
+        return raw.copy(), noise.prior_covariance(raw)
+    cov = calibration.covariance()
+    assert cov is not None
+    return calibration.correct(raw), cov
+
+
 class DeadReckoning:
     """Action-only odometry: the reported motion, with :meth:`MotionNoise.prior_covariance`."""
 
@@ -318,6 +340,7 @@ class KissIcpOdometry:
             0.3 rad. Only offsets within 3 σ_θ of the prior's covariance are tried.
         max_iterations, convergence: ICP stopping rule.
         health: fallback thresholds. noise: covariances.
+        calibration: online odometer calibration of the prior (None = off).
     """
 
     def __init__(
@@ -333,6 +356,7 @@ class KissIcpOdometry:
         noise: MotionNoise | None = None,
         coarse_thresholds: tuple[float, ...] = (),
         heading_offsets: tuple[float, ...] = (0.1, -0.1, 0.2, -0.2, 0.3, -0.3),
+        calibration: CalibrationParams | None = None,
     ) -> None:
         from kiss_icp.config import KISSConfig
         from kiss_icp.config.config import (
@@ -374,6 +398,7 @@ class KissIcpOdometry:
         self._pending_cov = np.zeros((3, 3))
         self.heading_offsets = tuple(float(o) for o in heading_offsets)
         self._recent = RecentCloud() if self.heading_offsets else None
+        self.calibration = OdometerCalibration(calibration) if calibration else None
 
     @property
     def pose(self) -> FloatArray:
@@ -383,7 +408,7 @@ class KissIcpOdometry:
     def advance(self, odometry: ArrayLike) -> None:
         """Move the internal pose by a reported motion (3,) without a frame (a step without
         depth), so the next frame's prior starts from the right place."""
-        u = as_pose(odometry, "odometry").reshape(3)
+        u, _ = calibrated_prior(self.calibration, self.noise, odometry)
         if self._started:
             self._pose = se2_compose(self._pose, u)
 
@@ -394,7 +419,8 @@ class KissIcpOdometry:
         motion; nothing changes then."""
         from kiss_icp.voxelization import voxel_down_sample
 
-        prior = as_pose(odometry, "odometry").reshape(3)
+        raw = as_pose(odometry, "odometry").reshape(3)
+        prior, prior_cov = calibrated_prior(self.calibration, self.noise, raw)
         base, valid = depth_to_base_grid(depth, self.camera, self.cloud)
         if not valid.any():
             raise DepthError("depth has no valid return inside the range limits")
@@ -419,7 +445,6 @@ class KissIcpOdometry:
         elif self._kiss.local_map.empty():
             fallback = "empty local map"
         else:
-            prior_cov = self.noise.prior_covariance(prior)
             start = prior_pose
             if self._recent is not None:
                 sth = 3.0 * math.sqrt(prior_cov[2, 2])
@@ -465,21 +490,24 @@ class KissIcpOdometry:
         # the first frame only anchors the map: its delta is the reported motion
         delta = se2_between(self._pose, new_pose) if self._started else prior.copy()
         if not self._started:
-            cov = self.noise.prior_covariance(prior)
+            cov = prior_cov
         elif src == SOURCE_ICP and fallback is None:
             cov = self.noise.icp_covariance()
         elif src == SOURCE_ICP_PARTIAL:
-            prior_cov = self.noise.prior_covariance(prior)
             icp_cov = self.noise.icp_covariance()
             rot = np.array([[along[0], -along[1]], [along[1], along[0]]])
             cov = icp_cov.copy()
             cov[:2, :2] = rot @ np.diag([prior_cov[0, 0], icp_cov[1, 1]]) @ rot.T
         else:
             src = SOURCE_PRIOR
-            cov = self.noise.prior_covariance(prior)
+            cov = prior_cov
             logger.debug("ICP fallback: %s", fallback)
         if src == SOURCE_ICP and fallback is None:
+            if self._started and self.calibration is not None:
+                self.calibration.update(raw, delta)
             self._pending_cov = np.zeros((3, 3))
+        elif self._started and self.calibration is not None:
+            self.calibration.interrupt()
         elif self._started:
             self._pending_cov = self._pending_cov + cov
         if len(frame):
@@ -495,4 +523,6 @@ class KissIcpOdometry:
             fallback=fallback,
             health=HealthReport(len(source), spread, correction),
             points=frame,
+            prior=prior,
+            prior_covariance=prior_cov,
         )

@@ -21,12 +21,13 @@ import logging
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from localization.calibration import CalibrationParams
 from localization.errors import DepthError, GraphError, LocalizationConfigError, PoseError
 from localization.filter import UkfFilter
 from localization.geometry import (
@@ -49,10 +50,14 @@ from localization.odometry import (
     MotionNoise,
     OdometryStep,
 )
+from localization.planar import PlanarParams, PlanarScanOdometry
 
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
+
+#: Either registration backend; both produce :class:`OdometryStep` from (depth, motion).
+OdometryBackend = KissIcpOdometry | PlanarScanOdometry
 
 
 class LocalizationMode(str, Enum):
@@ -104,8 +109,12 @@ class CloudConfig(_Section):
 
 
 class IcpConfig(_Section):
-    """KISS-ICP: map voxel (m), points per voxel, fixed kernel σ (m), iterations, tolerance."""
+    """Registration backend — ``"kiss"`` (KISS-ICP, :class:`KissIcpOdometry`) or ``"planar"``
+    (point-to-line scan-to-map, :class:`~localization.planar.PlanarScanOdometry`, settings in
+    :class:`PlanarConfig`) — and the KISS-ICP settings: map voxel (m), points per voxel,
+    fixed kernel σ (m), heading offsets (rad), iterations, tolerance."""
 
+    backend: Literal["kiss", "planar"] = "kiss"
     voxel_size: float = 0.1
     max_points_per_voxel: int = 20
     threshold: float = 0.1
@@ -113,6 +122,47 @@ class IcpConfig(_Section):
     heading_offsets: tuple[float, ...] = (0.1, -0.1, 0.2, -0.2, 0.3, -0.3)
     max_iterations: int = 100
     convergence: float = 1e-4
+
+
+class PlanarConfig(_Section):
+    """Planar backend (see :class:`localization.planar.PlanarParams`); ``stride`` None = the
+    full image up to 128 columns (``width // 128``, at least 1)."""
+
+    stride: int | None = None
+    kiss_seed: bool = False
+    voxel: float = PlanarParams.voxel
+    window: int = PlanarParams.window
+    keyframe_distance: float = PlanarParams.keyframe_distance
+    keyframe_angle: float = PlanarParams.keyframe_angle
+    kernel: float = PlanarParams.kernel
+    info_scale: float = PlanarParams.info_scale
+    max_iterations: int = PlanarParams.max_iterations
+    gate: float = PlanarParams.gate
+    min_gate: float = PlanarParams.min_gate
+    heading_step: float = PlanarParams.heading_step
+    tangent_baseline: int = PlanarParams.tangent_baseline
+    range_sigma: tuple[float, float] = PlanarParams.range_sigma
+    min_points: int = PlanarParams.min_points
+    min_fitness: float = PlanarParams.min_fitness
+    normal_agreement: float = PlanarParams.normal_agreement
+    cov_inflation: float = PlanarParams.cov_inflation
+    cov_floor_xy: float = PlanarParams.cov_floor_xy
+    cov_floor_theta: float = PlanarParams.cov_floor_theta
+
+
+class CalibrationConfig(_Section):
+    """Online odometer calibration (see :class:`localization.calibration.CalibrationParams`);
+    off by default — enable it for an odometer with a systematic error (the seed's noisy
+    pose sensor); under bare commanded motion it was measured to hurt (docs/localization.md)."""
+
+    enabled: bool = False
+    window: int = CalibrationParams.window
+    min_samples: int = CalibrationParams.min_samples
+    sigma_inflation: float = CalibrationParams.sigma_inflation
+    floor_xy: float = CalibrationParams.floor_xy
+    floor_theta: float = CalibrationParams.floor_theta
+    max_offset_m: float = CalibrationParams.max_offset_m
+    max_offset_rad: float = CalibrationParams.max_offset_rad
 
 
 class HealthConfig(_Section):
@@ -195,6 +245,8 @@ class LocalizerConfig(_Section):
     mode: LocalizationMode = LocalizationMode.POSE_GRAPH
     cloud: CloudConfig = CloudConfig()
     icp: IcpConfig = IcpConfig()
+    planar: PlanarConfig = PlanarConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
     health: HealthConfig = HealthConfig()
     noise: NoiseConfig = NoiseConfig()
     graph: GraphConfig = GraphConfig()
@@ -238,8 +290,27 @@ class StepResult:
 
 
 # --------------------------------------------------------------------------------- factories
-def make_odometry(config: LocalizerConfig, camera: CameraModel) -> KissIcpOdometry:
-    """KISS-ICP odometry from the config's sections."""
+def make_odometry(config: LocalizerConfig, camera: CameraModel) -> OdometryBackend:
+    """The configured registration backend (``icp.backend``) from the config's sections."""
+    c, i, h = config.cloud, config.icp, config.health
+    if i.backend == "planar":
+        pc = config.planar.model_dump()
+        seed = pc.pop("kiss_seed")
+        pstride = pc.pop("stride")
+        pstride = pstride if pstride is not None else max(1, camera.width // 128)
+        return PlanarScanOdometry(
+            camera,
+            cloud=CloudParams(c.min_range, c.max_range, pstride, c.z_band),
+            params=PlanarParams(**pc),
+            health=HealthParams(**h.model_dump()),
+            noise=make_noise(config),
+            calibration=make_calibration(config),
+            kiss_seed=_make_kiss(config, camera) if seed else None,
+        )
+    return _make_kiss(config, camera)
+
+
+def _make_kiss(config: LocalizerConfig, camera: CameraModel) -> KissIcpOdometry:
     c, i, h = config.cloud, config.icp, config.health
     stride = c.stride if c.stride is not None else max(1, camera.width // 56)
     return KissIcpOdometry(
@@ -254,7 +325,14 @@ def make_odometry(config: LocalizerConfig, camera: CameraModel) -> KissIcpOdomet
         heading_offsets=i.heading_offsets,
         health=HealthParams(**h.model_dump()),
         noise=make_noise(config),
+        calibration=make_calibration(config),
     )
+
+
+def make_calibration(config: LocalizerConfig) -> CalibrationParams | None:
+    """Calibration parameters from the config, or None when it is disabled."""
+    d = config.calibration.model_dump()
+    return CalibrationParams(**d) if d.pop("enabled") else None
 
 
 def make_noise(config: LocalizerConfig) -> MotionNoise:
@@ -302,7 +380,7 @@ class Localizer:
         self.mode = LocalizationMode.resolve(self.config.mode)
         self._initial = as_pose(initial_pose, "initial_pose").reshape(3).copy()
         self._noise = make_noise(self.config)
-        self._odo: KissIcpOdometry | None = None
+        self._odo: OdometryBackend | None = None
         if self.mode is not LocalizationMode.ODOMETRY:
             self._odo = make_odometry(self.config, camera)
         self._filter: UkfFilter | None = None
@@ -456,7 +534,11 @@ class Localizer:
             return StepResult(
                 0, self._initial.copy(), self._filter.covariance, od.source, None, None, od.health
             )
-        self._filter.predict(u, self._noise.prior_covariance(u))
+        # the step's own prior is the reported motion after the odometer calibration
+        if od.prior is not None and od.prior_covariance is not None:
+            self._filter.predict(od.prior, od.prior_covariance)
+        else:
+            self._filter.predict(u, self._noise.prior_covariance(u))
         if od.source != SOURCE_PRIOR:
             self._filter.update_relative(od.delta, od.covariance)
         pose = self._filter.pose
@@ -477,12 +559,12 @@ class Localizer:
     def _step_graph(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
         assert self._graph is not None and self._keyframes is not None
         if first:
-            self._keyframes.add(0, od.points, od.health.normal_spread)
+            self._keyframes.add(0, od.points, od.health.normal_spread, od.scan)
             return StepResult(
                 0, self._initial.copy(), self._graph_cov(0), od.source, None, None, od.health
             )
         k = self._graph.add_odometry(od.delta, od.covariance)
-        self._keyframes.add(k, od.points, od.health.normal_spread)
+        self._keyframes.add(k, od.points, od.health.normal_spread, od.scan)
         events: list[LoopClosureEvent] = []
         correction: PoseCorrection | None = None
         lp = self._loop_params

@@ -31,12 +31,16 @@ from numpy.typing import NDArray
 
 from localization import CameraModel, Localizer, LocalizerConfig
 from localization.geometry import se2_between, se2_integrate, wrap_angle
+from localization.odometry import OdometryStep
 from localization.pipeline import make_odometry
 from localization.trajectory import ate
 
 FloatArray = NDArray[np.float64]
 
-METHODS = ("dead_reckoning", "icp", "filter", "pose_graph")
+#: ``icp_kiss`` / ``icp_planar``: odometry alone with each registration backend; the filter
+#: and the pose graph use the configured one (``config.icp.backend``), which is "(b)".
+METHODS = ("dead_reckoning", "icp_kiss", "icp_planar", "filter", "pose_graph")
+BACKENDS = ("kiss", "planar")
 
 
 def explore_action(
@@ -108,6 +112,7 @@ class EpisodeAte:
     episode: int
     house_seed: int
     steps: int
+    backend: str
     ate: dict[str, float]
     ate_aligned: dict[str, float]
     loop_closures: int
@@ -143,6 +148,12 @@ def _with_mode(config: LocalizerConfig, mode: str) -> LocalizerConfig:
     return LocalizerConfig(**{**config.model_dump(), "mode": mode})
 
 
+def _with_backend(config: LocalizerConfig, backend: str) -> LocalizerConfig:
+    d = config.model_dump()
+    d["icp"] = {**d["icp"], "backend": backend}
+    return LocalizerConfig(**d)
+
+
 def run_episode(
     rec: Recording,
     config: LocalizerConfig,
@@ -153,11 +164,19 @@ def run_episode(
     ICP fallbacks)."""
     gt = rec.poses
     n = len(gt)
-    odo = make_odometry(config, rec.camera)
-    steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(n)]
-    fallbacks = sum(s.fallback is not None for s in steps[1:])
     trajs: dict[str, FloatArray] = {"dead_reckoning": se2_integrate(gt[0], rec.odometry[1:])}
-    for mode in ("icp", "filter", "pose_graph"):
+    runs: dict[str, list[OdometryStep]] = {}
+    for backend in BACKENDS:
+        odo = make_odometry(_with_backend(config, backend), rec.camera)
+        runs[backend] = [
+            odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(n)
+        ]
+        trajs[f"icp_{backend}"] = se2_integrate(
+            gt[0], np.array([s.delta for s in runs[backend][1:]])
+        )
+    steps = runs[config.icp.backend]
+    fallbacks = sum(s.fallback is not None for s in steps[1:])
+    for mode in ("filter", "pose_graph"):
         loc = Localizer(_with_mode(config, mode), rec.camera, gt[0])
         for k in range(n):
             loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
@@ -227,7 +246,8 @@ class LocalizationAteResult:
                 row[f"{m}_median"] = float(np.median(vals))
                 row[f"{m}_aligned_mean"] = float(al.mean())
             c = np.array([e.ate["pose_graph"] for e in eps])
-            b = np.array([e.ate["icp"] for e in eps])
+            b = np.array([e.ate[f"icp_{e.backend}"] for e in eps])
+            row["backend"] = eps[0].backend
             a = np.array([e.ate["dead_reckoning"] for e in eps])
             row["graph_over_dr"] = float(c.mean() / a.mean())
             row["episodes_graph_worse_than_icp_10pct"] = int(np.sum(c > 1.1 * b))
@@ -259,9 +279,10 @@ class LocalizationAteResult:
             lines.append(f"| {row['preset']} | " + " | ".join(cells) + " |")
         lines.append("")
         lines.append(
-            "| preset | (c)/(a) | episodes (c) > 1.1·(b) | outliers / clean (mean; worst episode) |"
+            "| preset | (b) = odometry backend | (c)/(a) | episodes (c) > 1.1·(b) "
+            "| outliers / clean (mean; worst episode) |"
         )
-        lines.append("| --- | --- | --- | --- |")
+        lines.append("| --- | --- | --- | --- | --- |")
         for row in self.summary():
             outs = "; ".join(
                 f"{m.removeprefix('pose_graph_out')} %: {row[f'{m}_over_clean']:.2f} "
@@ -270,7 +291,7 @@ class LocalizationAteResult:
                 if m.startswith("pose_graph_out")
             )
             lines.append(
-                f"| {row['preset']} | {row['graph_over_dr']:.3f} | "
+                f"| {row['preset']} | icp_{row['backend']} | {row['graph_over_dr']:.3f} | "
                 f"{row['episodes_graph_worse_than_icp_10pct']} / {row['episodes']} | {outs} |"
             )
         return "\n".join(lines) + "\n"
@@ -329,6 +350,7 @@ def run_localization_ate(
                 episode=ep,
                 house_seed=house_seed,
                 steps=steps,
+                backend=cfgs[preset].icp.backend,
                 ate={m: ate(t, rec.poses).rmse for m, t in trajs.items()},
                 ate_aligned={m: ate(t, rec.poses, align=True).rmse for m, t in trajs.items()},
                 loop_closures=n_lc,
@@ -345,22 +367,30 @@ def run_localization_ate(
 
 
 def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
-    """The Localizer settings the experiment uses: the library defaults, with the reported
-    motion's covariance matched to the preset's odometry source. ``seed_noisy`` reports the
-    executed motion through a biased pose sensor (library defaults); ``actuation_only``
-    reports the bare command while LoCoBot actuation noise moves the robot (measured on the
-    recordings: mean |error| 4 cm, 4 cm, 0.075 rad per step, up to 0.23 m / 0.31 rad)."""
+    """The Localizer settings the experiment uses (chosen on episodes 0–9 of seed 0, see
+    docs/results/localization.md): the planar point-to-line backend seeded by KISS-ICP, with
+    the reported motion's covariance matched to the preset's odometry source.
+    ``seed_noisy`` reports the executed motion through a biased pose sensor, so the online
+    odometer calibration is on; ``actuation_only`` reports the bare command while LoCoBot
+    actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
+    0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
+    and is off."""
     if preset == "actuation_only":
         return LocalizerConfig(
+            icp={"backend": "planar"},
+            planar={"kiss_seed": True},
+            calibration={"enabled": False},
             noise={
                 "prior_xy": 0.05,
                 "prior_xy_per_m": 0.10,
                 "prior_theta": 0.08,
                 "prior_theta_per_rad": 0.20,
                 "prior_theta_per_m": 0.05,
-            }
+            },
         )
-    return LocalizerConfig()
+    return LocalizerConfig(
+        icp={"backend": "planar"}, planar={"kiss_seed": True}, calibration={"enabled": True}
+    )
 
 
 def earlier_settings(config: LocalizerConfig) -> LocalizerConfig:

@@ -15,7 +15,15 @@ def test_tiny_localization_ate_run() -> None:
     )
     assert len(res.episodes) == 1
     e = res.episodes[0]
-    assert set(e.ate) == {"dead_reckoning", "icp", "filter", "pose_graph", "pose_graph_out30"}
+    assert set(e.ate) == {
+        "dead_reckoning",
+        "icp_kiss",
+        "icp_planar",
+        "filter",
+        "pose_graph",
+        "pose_graph_out30",
+    }
+    assert e.backend == "planar"
     assert all(np.isfinite(v) and v >= 0 for v in e.ate.values())
     assert e.injected["pose_graph_out30"] >= 1
     assert "seed_noisy" in res.to_markdown()
@@ -24,6 +32,21 @@ def test_tiny_localization_ate_run() -> None:
     state: dict = {}
     near = np.full((16, 16), 0.3, np.float32)
     assert explore_action(near, False, np.random.default_rng(0), state) in ("left", "right")
+
+
+def test_actuation_only_uses_the_planar_backend() -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments.localization_ate import (
+        default_experiment_config,
+        run_localization_ate,
+    )
+
+    assert default_experiment_config("actuation_only").icp.backend == "planar"
+    res = run_localization_ate(
+        n_episodes=1, steps=30, presets=("actuation_only",), outlier_fractions=(0.0,), image_size=32
+    )
+    row = res.summary()[0]
+    assert row["backend"] == "planar" and "icp_planar" in res.to_markdown()
 
 
 def test_bad_settings_raise() -> None:

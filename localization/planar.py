@@ -1,0 +1,507 @@
+"""Planar point-to-line scan-to-map odometry: the second registration backend.
+
+Why it exists (measured, docs/localization.md): KISS-ICP's point-to-point registration on
+voxel-sampled depth is biased by the sampling pattern — with exact depth and an exact motion
+prior it still drifts 1 cm / 6 mrad per step in the simulator's houses (ATE 0.11–0.21 m over
+500 steps) — and it does not recover from the prior errors of bare commanded actions under
+LoCoBot actuation noise (up to 0.3 m / 0.3 rad). Indoor walls and furniture sides are
+vertical, so the robot's planar motion can be registered in 2-D against *lines*: residuals
+measured along the surface normal do not depend on where the samples fall, and a heading
+search widens the basin of convergence.
+
+One frame (:meth:`PlanarScanOdometry.step`):
+
+1. :func:`vertical_scan`: back-project the depth image (full resolution by default), keep
+   wall-band pixels on vertical surfaces (the pixel two rows below has nearly the same
+   (x, y)), take the horizontal tangent between columns ``c ± b`` as the surface direction
+   and its perpendicular (facing the sensor) as the normal, weight each point by the inverse
+   variance of a range-dependent depth error ``σ(r) = a + b·r²`` (Redwood-like noise grows
+   with r²), and merge everything into a 2-D grid (weighted means of points and normals).
+2. Registration against the local map (the last ``window`` keyframe scans, merged in the
+   odometry frame): Gauss–Newton on the point-to-line residuals ``nᵀ(R p + t − q)`` with a
+   Cauchy kernel and a shrinking correspondence gate, **plus the reported motion as a
+   Gaussian prior** — a MAP estimate, so directions the scan does not constrain (a single
+   wall, a corridor) are taken from the reported motion automatically. Before it, the
+   prior's heading is searched on a grid within ±3 σθ for the lowest truncated cost.
+3. Health: too few points or matches → the reported motion (``source = "prior"``); an
+   estimate far from the prior (the same χ² / metre / radian gates as the KISS-ICP backend)
+   → the reported motion; the scan's information along some horizontal direction below the
+   prior's → ``source = "icp_partial"`` with the direction in ``fallback``.
+4. Covariance of the step: the inverse of the MAP information (scan + prior), mapped to the
+   base frame at the start of the step, inflated by ``cov_inflation`` and floored (a
+   Hessian covariance ignores correlated and biased residuals, so it is overconfident).
+
+Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
+is the first frame's base frame; poses (x [m], y [m], θ [rad]).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from localization.calibration import CalibrationParams, OdometerCalibration
+from localization.errors import DepthError, LocalizationConfigError
+from localization.geometry import (
+    CameraModel,
+    as_pose,
+    se2_between,
+    se2_compose,
+    voxel_downsample,
+    wrap_angle,
+)
+from localization.odometry import (
+    SOURCE_ICP,
+    SOURCE_ICP_PARTIAL,
+    SOURCE_PRIOR,
+    CloudParams,
+    HealthParams,
+    HealthReport,
+    KissIcpOdometry,
+    MotionNoise,
+    OdometryStep,
+    calibrated_prior,
+    depth_to_base_grid,
+)
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PlanarParams:
+    """Planar matcher settings (metres, radians).
+
+    ``voxel``: grid of scans and map. ``window``: keyframes in the local map; a keyframe is
+    added when the pose moved ``keyframe_distance`` / ``keyframe_angle`` from the last one.
+    ``kernel``: Cauchy scale of the residuals. ``info_scale``: multiplies the scan's
+    information (per point ``1 / kernel²``) against the prior's. ``gate`` → ``min_gate``:
+    correspondence gate, shrinking by 0.7 per iteration. ``heading_step``: heading-search grid
+    (0 = no search). ``tangent_baseline``: columns either side for the surface direction.
+    ``range_sigma``: ``(a, b)`` of the point weights' σ(r) = a + b·r². ``min_points``,
+    ``min_fitness``: fallback when fewer scan points / matched fraction. ``normal_agreement``:
+    minimum cosine between scan and map normals of a correspondence. ``cov_inflation``,
+    ``cov_floor_xy``, ``cov_floor_theta``: see the module docstring (step 4).
+    """
+
+    voxel: float = 0.03
+    window: int = 20
+    keyframe_distance: float = 0.1
+    keyframe_angle: float = 0.1
+    kernel: float = 0.03
+    info_scale: float = 1.0
+    max_iterations: int = 20
+    gate: float = 0.3
+    min_gate: float = 0.06
+    heading_step: float = 0.04
+    tangent_baseline: int = 1
+    range_sigma: tuple[float, float] = (0.005, 0.003)
+    min_points: int = 10
+    min_fitness: float = 0.3
+    normal_agreement: float = 0.7
+    cov_inflation: float = 4.0
+    cov_floor_xy: float = 0.005
+    cov_floor_theta: float = 0.003
+
+    def __post_init__(self) -> None:
+        pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
+        pos = (*pos, self.kernel, self.info_scale, self.gate, self.min_gate, self.cov_inflation)
+        if not all(math.isfinite(v) and v > 0 for v in pos):
+            raise LocalizationConfigError(f"planar sizes/scales must be finite and > 0: {pos}")
+        if self.window < 1 or self.max_iterations < 1 or self.tangent_baseline < 1:
+            raise LocalizationConfigError("window, max_iterations, tangent_baseline must be >= 1")
+        if self.heading_step < 0 or self.min_points < 3 or not 0 <= self.min_fitness <= 1:
+            raise LocalizationConfigError(
+                "need heading_step >= 0, min_points >= 3 and 0 <= min_fitness <= 1"
+            )
+        if not (self.range_sigma[0] > 0 and self.range_sigma[1] >= 0):
+            raise LocalizationConfigError(
+                f"range_sigma must be (a > 0, b >= 0): {self.range_sigma}"
+            )
+        if not (self.cov_floor_xy >= 0 and self.cov_floor_theta >= 0):
+            raise LocalizationConfigError("covariance floors must be >= 0")
+
+
+@dataclass(frozen=True)
+class Scan2D:
+    """A merged planar scan: points (N, 2) and unit normals (N, 2) in the base frame, and the
+    summed point weights (N,) (inverse variances, 1/m²)."""
+
+    points: FloatArray
+    normals: FloatArray
+    weights: FloatArray
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def _grid_merge(p: FloatArray, n: FloatArray, w: FloatArray, voxel: float) -> Scan2D:
+    if len(p) == 0:
+        return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    k = np.floor(p / voxel).astype(np.int64)
+    key = k[:, 0] * 2_000_003 + k[:, 1]
+    u, inv = np.unique(key, return_inverse=True)
+    m = len(u)
+    sw = np.bincount(inv, w, m)
+    pts = np.stack([np.bincount(inv, w * p[:, 0], m), np.bincount(inv, w * p[:, 1], m)], 1)
+    nn = np.stack([np.bincount(inv, w * n[:, 0], m), np.bincount(inv, w * n[:, 1], m)], 1)
+    ln = np.linalg.norm(nn, axis=1)
+    # a cell whose normals disagree (a corner, both sides of a thin board) has no line
+    ok = ln > 0.5 * sw
+    return Scan2D(pts[ok] / sw[ok, None], nn[ok] / ln[ok, None], sw[ok])
+
+
+def _rot(theta: float) -> FloatArray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def vertical_scan(
+    base: FloatArray,
+    valid: NDArray[np.bool_],
+    z_band: tuple[float, float],
+    params: PlanarParams,
+) -> Scan2D:
+    """Organised base-frame cloud (h, w, 3) + validity (h, w) → merged planar :class:`Scan2D`
+    of the vertical surfaces inside the height band ``z_band`` (m above the floor)."""
+    z = base[..., 2]
+    xy = base[..., :2]
+    band = valid & (z >= z_band[0]) & (z <= z_band[1])
+    vert = np.zeros_like(band)
+    if base.shape[0] >= 3:
+        dz = np.abs(z[2:] - z[:-2])
+        dxy = np.linalg.norm(xy[2:] - xy[:-2], axis=-1)
+        vert[1:-1] = (dxy < 0.3 * dz) & valid[2:] & valid[:-2]
+    ok = band & vert
+    b = params.tangent_baseline
+    good = np.zeros_like(ok)
+    t = np.zeros_like(xy)
+    if base.shape[1] > 2 * b:
+        t[:, b:-b] = xy[:, 2 * b :] - xy[:, : -2 * b]
+        good[:, b:-b] = ok[:, b:-b] & ok[:, 2 * b :] & ok[:, : -2 * b]
+    rng = np.linalg.norm(xy, axis=-1)
+    lt = np.linalg.norm(t, axis=-1)
+    # a tangent much longer than the pixel footprint spans a depth edge, not a surface
+    good &= (lt > 1e-9) & (lt < (0.1 * rng + 0.02) * b)
+    p = xy[good]
+    tt = t[good] / lt[good, None]
+    n = np.stack([-tt[:, 1], tt[:, 0]], axis=1)
+    n[np.einsum("ij,ij->i", n, p) > 0] *= -1.0  # face the sensor
+    a, c = params.range_sigma
+    w = 1.0 / (a + c * rng[good] ** 2) ** 2
+    return _grid_merge(p, n, w, params.voxel)
+
+
+class PlanarScanOdometry:
+    """Point-to-line scan-to-map odometry driven by the reported motion (module docstring).
+
+    Same interface as :class:`localization.odometry.KissIcpOdometry`: :meth:`step` returns an
+    :class:`~localization.odometry.OdometryStep`, :meth:`advance` moves without a frame,
+    :attr:`pose` is the current odometry-frame pose.
+
+    Args:
+        camera: the depth camera (intrinsics + ``T_base_cam``).
+        cloud: depth → cloud parameters; ``stride`` applies to the scan, and the loop-closure
+            cloud in ``OdometryStep.points`` is the wall band at stride ``2 * stride``,
+            voxelised to ``closure_voxel``.
+        params: matcher settings. health: fallback gates (shared with KISS-ICP).
+        noise: the reported motion's covariance (the prior).
+        calibration: online odometer calibration of the prior (None = off).
+        kiss_seed: a KISS-ICP odometry run alongside on the same frames; its step motion is
+            a second starting point of the alignment (the result with the lower truncated
+            point-to-line cost wins), so scenes where 3-D structure off the vertical
+            surfaces guides registration still benefit from it. None = prior only.
+    """
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        cloud: CloudParams | None = None,
+        params: PlanarParams | None = None,
+        health: HealthParams | None = None,
+        noise: MotionNoise | None = None,
+        closure_voxel: float = 0.05,
+        calibration: CalibrationParams | None = None,
+        kiss_seed: KissIcpOdometry | None = None,
+    ) -> None:
+        if not closure_voxel > 0:
+            raise LocalizationConfigError(f"closure_voxel must be > 0, got {closure_voxel}")
+        self.camera = camera
+        self.cloud = cloud or CloudParams(stride=1)
+        self.params = params or PlanarParams()
+        self.health_params = health or HealthParams()
+        self.noise = noise or MotionNoise()
+        self.closure_voxel = float(closure_voxel)
+        self._pose = np.zeros(3)
+        self._started = False
+        self._keyframes: list[tuple[FloatArray, Scan2D]] = []
+        self._map: tuple[FloatArray, FloatArray, cKDTree] | None = None
+        self._pending_cov = np.zeros((3, 3))
+        self.calibration = OdometerCalibration(calibration) if calibration else None
+        self.kiss_seed = kiss_seed
+
+    @property
+    def pose(self) -> FloatArray:
+        """Current pose (3,) in the odometry frame (the first frame is the origin)."""
+        return self._pose.copy()
+
+    def advance(self, odometry: ArrayLike) -> None:
+        """Move the internal pose by a reported motion (3,) without a frame."""
+        u, _ = calibrated_prior(self.calibration, self.noise, odometry)
+        if self._started:
+            self._pose = se2_compose(self._pose, u)
+
+    # ---------------------------------------------------------------------------- map
+    def _rebuild(self) -> None:
+        pts, nrm, wts = [], [], []
+        for pose, s in self._keyframes[-self.params.window :]:
+            r = _rot(float(pose[2]))
+            pts.append(s.points @ r.T + pose[:2])
+            nrm.append(s.normals @ r.T)
+            wts.append(s.weights)
+        m = _grid_merge(
+            np.concatenate(pts), np.concatenate(nrm), np.concatenate(wts), self.params.voxel
+        )
+        self._map = (m.points, m.normals, cKDTree(m.points)) if len(m) else None
+
+    def _truncated_cost(self, pose: FloatArray, pts: FloatArray) -> float:
+        assert self._map is not None
+        mp, mn, tree = self._map
+        w = pts @ _rot(float(pose[2])).T + pose[:2]
+        cap = 0.05
+        d, i = tree.query(w, distance_upper_bound=2 * cap)
+        ok = np.isfinite(d)
+        r = np.einsum("ij,ij->i", mn[i[ok]], w[ok] - mp[i[ok]])
+        return float(np.sum(np.minimum(r**2, cap**2)) + (~ok).sum() * cap**2)
+
+    def _align(
+        self, scan: Scan2D, start: FloatArray, mu: FloatArray, prior_info: FloatArray
+    ) -> tuple[FloatArray, FloatArray, float]:
+        assert self._map is not None
+        mp, mn, tree = self._map
+        pose, info, frac, _ = align_point_to_line(
+            scan, mp, mn, tree, start, mu, prior_info, self.params
+        )
+        return pose, info, frac
+
+    # --------------------------------------------------------------------------- step
+    def step(self, depth: ArrayLike, odometry: ArrayLike) -> OdometryStep:
+        """Register one frame; ``odometry`` (3,) is the reported motion since the previous
+        frame (ignored for the first). Raises :class:`DepthError` for a malformed depth
+        image or one without a valid return, :class:`~localization.errors.PoseError` for a
+        bad motion — before any state changes."""
+        raw = as_pose(odometry, "odometry").reshape(3)
+        prior, prior_cov = calibrated_prior(self.calibration, self.noise, raw)
+        base, valid = depth_to_base_grid(depth, self.camera, self.cloud)
+        if not valid.any():
+            raise DepthError("depth has no valid return inside the range limits")
+        scan = vertical_scan(base, valid, self.cloud.z_band, self.params)
+        closure_pts = self._closure_cloud(depth)
+        kiss_delta = self.kiss_seed.step(depth, prior).delta if self.kiss_seed else None
+        spread = _normal_spread(scan)
+        hp, pp = self.health_params, self.params
+        if not self._started:
+            self._keyframes.append((self._pose.copy(), scan))
+            self._rebuild()
+            self._started = True
+            return OdometryStep(
+                prior.copy(),
+                prior_cov,
+                SOURCE_PRIOR,
+                None,
+                HealthReport(len(scan), spread, None),
+                closure_pts,
+                prior,
+                prior_cov,
+                scan,
+            )
+        prior_pose = se2_compose(self._pose, prior)
+        c, s = math.cos(self._pose[2]), math.sin(self._pose[2])
+        r3 = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        prior_info = np.linalg.inv(r3 @ prior_cov @ r3.T)
+        fallback: str | None = None
+        correction: FloatArray | None = None
+        new_pose, src, cov = prior_pose, SOURCE_PRIOR, prior_cov
+        if len(scan) < pp.min_points:
+            fallback = f"few points: {len(scan)} vertical-surface cells < {pp.min_points}"
+        elif self._map is None:
+            fallback = "empty local map"
+        else:
+            start = prior_pose
+            if pp.heading_step > 0:
+                span = 3.0 * math.sqrt(prior_cov[2, 2])
+                offs = np.arange(-span, span + 1e-12, pp.heading_step)
+                offs = offs - offs[np.argmin(np.abs(offs))]  # keep 0 on the grid
+                sub = scan.points[::2]
+                costs = [
+                    self._truncated_cost(prior_pose + np.array([0.0, 0.0, o]), sub) for o in offs
+                ]
+                start = prior_pose + np.array([0.0, 0.0, offs[int(np.argmin(costs))]])
+            est, info, frac = self._align(scan, start, prior_pose, prior_info)
+            if kiss_delta is not None:
+                alt = self._align(scan, se2_compose(self._pose, kiss_delta), prior_pose, prior_info)
+                if alt[1].any() and (
+                    not info.any()
+                    or self._truncated_cost(alt[0], scan.points)
+                    < self._truncated_cost(est, scan.points)
+                ):
+                    est, info, frac = alt
+            correction = se2_between(prior_pose, est)
+            d2 = float(correction @ np.linalg.solve(prior_cov + self._pending_cov, correction))
+            if frac < pp.min_fitness or not info.any():
+                fallback = f"scan matched poorly: {frac:.2f} of the points < {pp.min_fitness}"
+            elif (
+                math.hypot(correction[0], correction[1]) > hp.max_correction_m
+                or abs(correction[2]) > hp.max_correction_rad
+                or d2 > hp.max_correction_chi2
+            ):
+                fallback = (
+                    f"scan-match correction of the prior too large: ({correction[0]:.3f} m, "
+                    f"{correction[1]:.3f} m, {correction[2]:.3f} rad), χ² {d2:.1f}"
+                )
+            else:
+                new_pose = est
+                cw = np.linalg.inv(info + prior_info)
+                cov = r3.T @ cw @ r3 * pp.cov_inflation
+                cov = 0.5 * (cov + cov.T) + np.diag(
+                    [pp.cov_floor_xy**2, pp.cov_floor_xy**2, pp.cov_floor_theta**2]
+                )
+                src = SOURCE_ICP
+                ev, vec = np.linalg.eigh(info[:2, :2])
+                if ev[0] < 1.0 / prior_cov[0, 0]:  # the prior's xy block is isotropic
+                    src = SOURCE_ICP_PARTIAL
+                    along = r3[:2, :2].T @ vec[:, 0]
+                    fallback = (
+                        f"degenerate geometry: the scan constrains translation along "
+                        f"({along[0]:.2f}, {along[1]:.2f}) less than the reported motion does"
+                    )
+        delta = se2_between(self._pose, new_pose)
+        if src == SOURCE_ICP and fallback is None:
+            if self.calibration is not None:
+                self.calibration.update(raw, delta)
+            self._pending_cov = np.zeros((3, 3))
+        elif self.calibration is not None:
+            self.calibration.interrupt()
+        else:
+            self._pending_cov = self._pending_cov + cov
+        self._pose = new_pose
+        last = self._keyframes[-1][0]
+        rel = se2_between(last, new_pose)
+        if len(scan) and (
+            math.hypot(rel[0], rel[1]) > pp.keyframe_distance
+            or abs(float(rel[2])) > pp.keyframe_angle
+        ):
+            self._keyframes.append((new_pose.copy(), scan))
+            del self._keyframes[: -pp.window]
+            self._rebuild()
+        return OdometryStep(
+            delta,
+            cov,
+            src,
+            fallback,
+            HealthReport(len(scan), spread, correction),
+            closure_pts,
+            prior,
+            prior_cov,
+            scan,
+        )
+
+    def _closure_cloud(self, depth: ArrayLike) -> FloatArray:
+        c = self.cloud
+        coarse = CloudParams(c.min_range, c.max_range, 2 * c.stride, c.z_band)
+        base, valid = depth_to_base_grid(depth, self.camera, coarse)
+        z = base[..., 2]
+        keep = valid & (z >= c.z_band[0]) & (z <= c.z_band[1])
+        return voxel_downsample(base[keep], self.closure_voxel)
+
+
+def align_point_to_line(
+    scan: Scan2D,
+    target_points: FloatArray,
+    target_normals: FloatArray,
+    tree: cKDTree,
+    start: FloatArray,
+    mu: FloatArray,
+    prior_info: FloatArray,
+    params: PlanarParams,
+) -> tuple[FloatArray, FloatArray, float, float]:
+    """Gauss–Newton MAP alignment of ``scan`` (its base frame) onto target lines (M, 2)
+    points / (M, 2) unit normals (``tree`` over the points), from ``start`` (3,), with the
+    Gaussian prior ``N(mu, prior_info⁻¹)`` on the pose (zero ``prior_info`` = none).
+
+    Returns the pose (3,) mapping scan points into the target frame, the scan's information
+    (3, 3) at it (zeros when fewer than ``params.min_points`` correspondences — then the
+    pose is ``mu``), the matched fraction, and the RMSE (m) of the matched point-to-line
+    residuals.
+    """
+    p = params
+    pose = start.copy()
+    gate = p.gate
+    info = np.zeros((3, 3))
+    frac, rmse = 0.0, math.inf
+    k2 = p.info_scale / p.kernel**2
+    for _ in range(p.max_iterations):
+        r2 = _rot(float(pose[2]))
+        w = scan.points @ r2.T + pose[:2]
+        nw = scan.normals @ r2.T
+        d, i = tree.query(w, distance_upper_bound=gate)
+        ok = np.isfinite(d)
+        idx = np.minimum(i, len(target_points) - 1)
+        ok &= np.einsum("ij,ij->i", nw, target_normals[idx]) > p.normal_agreement
+        frac = float(ok.mean()) if len(ok) else 0.0
+        if ok.sum() < p.min_points:
+            return mu.copy(), np.zeros((3, 3)), frac, math.inf
+        q, n, pw, ps = target_points[idx[ok]], target_normals[idx[ok]], w[ok], scan.points[ok]
+        res = np.einsum("ij,ij->i", n, pw - q)
+        rmse = float(np.sqrt(np.mean(res**2)))
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        dp = np.stack([-s * ps[:, 0] - c * ps[:, 1], c * ps[:, 0] - s * ps[:, 1]], axis=1)
+        jac = np.stack([n[:, 0], n[:, 1], np.einsum("ij,ij->i", n, dp)], axis=1)
+        wt = 1.0 / (1.0 + (res / p.kernel) ** 2)
+        info = k2 * (jac * wt[:, None]).T @ jac
+        grad = k2 * (jac * wt[:, None]).T @ res
+        e = pose - mu
+        e[2] = float(wrap_angle(e[2]))
+        step = -np.linalg.lstsq(info + prior_info, grad + prior_info @ e, rcond=None)[0]
+        pose = pose + step
+        pose[2] = float(wrap_angle(pose[2]))
+        gate = max(p.min_gate, gate * 0.7)
+        if np.abs(step).max() < 1e-6 and gate <= p.min_gate:
+            break
+    return pose, info, frac, rmse
+
+
+def register_scans(
+    source: Scan2D, target: Scan2D, initial: ArrayLike, params: PlanarParams | None = None
+) -> tuple[FloatArray, FloatArray, float, float]:
+    """Point-to-line registration of ``source`` onto ``target`` (both base-frame scans, e.g.
+    two keyframes of a loop closure) from ``initial`` (3,) = the guessed pose of the source
+    frame in the target frame, without a prior. Returns ``(pose (3,), information (3, 3),
+    matched fraction, residual RMSE m)``; see :func:`align_point_to_line`."""
+    g = as_pose(initial, "initial").reshape(3)
+    if len(target) < 3 or len(source) < 3:
+        return g.copy(), np.zeros((3, 3)), 0.0, math.inf
+    tree = cKDTree(target.points)
+    return align_point_to_line(
+        source,
+        target.points,
+        target.normals,
+        tree,
+        g,
+        g,
+        np.zeros((3, 3)),
+        params or PlanarParams(),
+    )
+
+
+def _normal_spread(scan: Scan2D) -> float:
+    """Ratio of the smaller to the larger eigenvalue of the weighted normal scatter: ~0 for
+    one wall or a corridor, ~1 for well-spread surfaces (as in the KISS-ICP health check)."""
+    if len(scan) < 3:
+        return 0.0
+    w = scan.weights / scan.weights.sum()
+    ev = np.linalg.eigvalsh((scan.normals * w[:, None]).T @ scan.normals)
+    return float(ev[0] / max(ev[1], 1e-12))

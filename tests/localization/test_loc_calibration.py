@@ -1,0 +1,111 @@
+"""Online odometer calibration: offsets, the calibrated prior's σ, guards, and use in odometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import Episode
+
+from localization.calibration import CalibrationParams, OdometerCalibration
+from localization.errors import LocalizationConfigError, PoseError
+from localization.odometry import CloudParams, KissIcpOdometry
+
+
+def _motions(n: int, rng: np.random.Generator) -> np.ndarray:
+    """True per-step motions: forward 0.25 m or a 10° turn, with actuation-like noise."""
+    out = np.zeros((n, 3))
+    fwd = rng.random(n) < 0.5
+    out[fwd, 0] = 0.25 + rng.normal(0, 0.01, fwd.sum())
+    out[fwd, 1] = rng.normal(0, 0.005, fwd.sum())
+    out[fwd, 2] = rng.normal(0, 0.005, fwd.sum())
+    out[~fwd, 2] = rng.choice([-1.0, 1.0], (~fwd).sum()) * math.radians(10.0)
+    out[~fwd, 2] += rng.normal(0, 0.01, (~fwd).sum())
+    out[~fwd, :2] = rng.normal(0, 0.005, ((~fwd).sum(), 2))
+    return out
+
+
+def _seed_odometer(true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The seed's biased pose sensor: +2.5 cm on every distance, +0.0157 rad on every turn."""
+    rho = np.hypot(true[:, 0], true[:, 1])
+    phi = np.arctan2(true[:, 1], true[:, 0])
+    rho2 = rho + (0.025 + rng.normal(0, 0.001, len(rho))) * np.sign(rho)
+    th2 = true[:, 2] + (0.0157 + rng.normal(0, 0.001, len(rho))) * np.sign(true[:, 2])
+    return np.stack([rho2 * np.cos(phi), rho2 * np.sin(phi), th2], axis=1)
+
+
+def test_learns_the_seed_odometer_bias_and_tightens_the_prior() -> None:
+    rng = np.random.default_rng(3)
+    true = _motions(200, rng)
+    rep = _seed_odometer(true, rng)
+    verified = true + rng.normal(0, [0.004, 0.004, 0.002], true.shape)  # a scan matcher
+    cal = OdometerCalibration()
+    assert not cal.calibrated and cal.covariance() is None
+    np.testing.assert_array_equal(cal.correct(rep[0]), rep[0])
+    for u, v in zip(rep[:150], verified[:150], strict=True):
+        cal.update(u, v)
+    assert cal.calibrated
+    o_rho, o_th = cal.offsets
+    assert o_rho == pytest.approx(0.025, abs=0.002)
+    assert o_th == pytest.approx(0.0157, abs=0.001)
+    raw_err = np.abs(rep[150:] - true[150:]).mean(0)
+    fixed = np.array([cal.correct(u) for u in rep[150:]])
+    cor_err = np.abs(fixed - true[150:]).mean(0)
+    assert np.all(cor_err < raw_err / 3)
+    cov = cal.covariance()
+    assert cov is not None and np.all(np.linalg.eigvalsh(cov) > 0)
+    # the prior's σ is well below the raw odometer's error, above the floors
+    assert math.sqrt(cov[0, 0]) < 0.02 and math.sqrt(cov[2, 2]) < 0.015
+    assert math.sqrt(cov[0, 0]) >= CalibrationParams().floor_xy
+
+
+def test_unbiased_odometer_gets_no_offset() -> None:
+    rng = np.random.default_rng(5)
+    true = _motions(120, rng)
+    cal = OdometerCalibration()
+    for t in true:
+        cal.update(t, t + rng.normal(0, [0.003, 0.003, 0.002]))
+    assert cal.calibrated
+    assert abs(cal.offsets[0]) < 0.002 and abs(cal.offsets[1]) < 0.001
+
+
+def test_implausible_offsets_are_not_applied_and_bad_input_raises() -> None:
+    cal = OdometerCalibration(CalibrationParams(min_samples=10, window=20))
+    for _ in range(20):
+        cal.update((0.45, 0.0, 0.3), (0.25, 0.0, 0.1))  # 0.2 m / 0.2 rad per step
+    assert not cal.calibrated and cal.offsets == (0.0, 0.0)
+    np.testing.assert_array_equal(cal.correct((0.45, 0.0, 0.3)), [0.45, 0.0, 0.3])
+    with pytest.raises(PoseError):
+        cal.update((np.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
+    with pytest.raises(PoseError):
+        cal.correct((0.1, 0.2))
+    for bad in ({"window": 1}, {"min_samples": 0}, {"floor_xy": 0.0}, {"refit_every": 0}):
+        with pytest.raises(LocalizationConfigError):
+            CalibrationParams(**bad)  # type: ignore[arg-type]
+
+
+def test_an_offset_never_flips_a_motion() -> None:
+    cal = OdometerCalibration(CalibrationParams(min_samples=5, window=10))
+    for _ in range(10):  # small motions (turns in place) over-reported by 3 cm / 0.03 rad
+        cal.update((0.03, 0.0, 0.03), (0.0, 0.0, 0.0))
+    assert cal.calibrated
+    assert cal.class_offsets[0] == pytest.approx(0.03) and cal.class_offsets[2] == pytest.approx(
+        0.03
+    )
+    c = cal.correct((0.01, 0.0, -0.005))  # shorter than the offsets
+    np.testing.assert_allclose(c, [0.0, 0.0, 0.0], atol=1e-12)
+    # the large-motion classes have no samples: no offset there
+    np.testing.assert_allclose(cal.correct((0.25, 0.0, 0.2)), [0.25, 0.0, 0.2])
+
+
+def test_kiss_odometry_calibrates_on_a_biased_loop(box_episode: Episode) -> None:
+    ep = box_episode
+    odo = KissIcpOdometry(ep.camera, CloudParams(stride=2), calibration=CalibrationParams())
+    for k, d in enumerate(ep.depths):
+        r = odo.step(d, ep.odometry[k - 1] if k else np.zeros(3))
+    assert odo.calibration is not None and odo.calibration.calibrated
+    # biased_odometry: +2.5 cm per forward step, +0.0157 rad per turn
+    assert odo.calibration.offsets[0] == pytest.approx(0.025, abs=0.006)
+    assert odo.calibration.offsets[1] == pytest.approx(0.0157, abs=0.004)
+    assert r.prior is not None and r.prior_covariance is not None
