@@ -366,6 +366,13 @@ def run_localization_ate(
     return result
 
 
+#: The planar backend's step covariances are already its MAP covariance ×4 (``cov_inflation``),
+#: so the closure gate and PCM scale them by 2 instead of the library's 4: with 4, one
+#: false closure in 8 ``actuation_only`` outlier runs of 40 survived GNC (up to 43× the clean
+#: ATE); with 2 none did in the 8 of them rerun, at the same clean ATE (docs/results).
+PLANAR_DRIFT_SCALE = 2.0
+
+
 def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     """The Localizer settings the experiment uses (chosen on episodes 0–9 of seed 0, see
     docs/results/localization.md): the planar point-to-line backend seeded by KISS-ICP, with
@@ -374,12 +381,13 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     odometer calibration is on; ``actuation_only`` reports the bare command while LoCoBot
     actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
-    and is off."""
+    and is off. Both use :data:`PLANAR_DRIFT_SCALE`."""
     if preset == "actuation_only":
         return LocalizerConfig(
             icp={"backend": "planar"},
             planar={"kiss_seed": True},
             calibration={"enabled": False},
+            graph={"drift_scale": PLANAR_DRIFT_SCALE},
             noise={
                 "prior_xy": 0.05,
                 "prior_xy_per_m": 0.10,
@@ -389,7 +397,10 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
             },
         )
     return LocalizerConfig(
-        icp={"backend": "planar"}, planar={"kiss_seed": True}, calibration={"enabled": True}
+        icp={"backend": "planar"},
+        planar={"kiss_seed": True},
+        calibration={"enabled": True},
+        graph={"drift_scale": PLANAR_DRIFT_SCALE},
     )
 
 

@@ -163,6 +163,14 @@ class MapConfig(_Section):
         return FusionKind.resolve(v)
 
 
+def _default_localization_options() -> dict[str, dict[str, Any]]:
+    return {
+        "icp": {"backend": "planar"},
+        "planar": {"kiss_seed": True},
+        "calibration": {"enabled": True},
+    }
+
+
 class LocalizationConfig(_Section):
     """Localisation mode and the threshold above which a past-pose correction re-fuses."""
 
@@ -170,7 +178,12 @@ class LocalizationConfig(_Section):
     #: Re-fuse keyframes when the localiser reports a correction of past poses.
     refuse_on_correction: bool = True
     #: Sections of ``localization.LocalizerConfig`` to override, e.g. ``{"loop": {...}}``.
-    options: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    #: The default is the accuracy-first setting measured in docs/results/localization.md:
+    #: planar point-to-line odometry seeded by KISS-ICP, with the online odometer
+    #: calibration (right for an exact or a biased odometer such as the simulator's
+    #: ``none`` / ``seed_noisy``; switch it off for bare commanded motion,
+    #: ``{"calibration": {"enabled": False}}``). ``{}`` = the library defaults (KISS-ICP).
+    options: dict[str, dict[str, Any]] = Field(default_factory=_default_localization_options)
 
     @field_validator("mode", mode="before")
     @classmethod

@@ -160,3 +160,24 @@ def test_localizer_pose_graph_with_planar_backend(box_episode: Episode) -> None:
     assert est.shape == ep.poses.shape
     assert _rmse(est, ep.poses) < 0.05
     assert any(c.active for c in loc.graph.loop_closures) if loc.graph else False
+
+
+def test_loop_closure_verification_uses_the_scans(box_episode: Episode) -> None:
+    from localization.loop_closure import KeyframeStore, LoopClosureParams
+
+    ep = box_episode
+    odo = PlanarScanOdometry(ep.camera)
+    steps = [odo.step(d, ep.odometry[k - 1] if k else np.zeros(3)) for k, d in enumerate(ep.depths)]
+    # the tour is back at its start pose after one lap (80 actions): a true loop closure
+    i, j = 2, 82
+    assert np.allclose(ep.poses[i], ep.poses[j], atol=1e-6)
+    store = KeyframeStore(LoopClosureParams())
+    for k in (i, j):
+        assert steps[k].scan is not None
+        store.add(k, steps[k].points, steps[k].health.normal_spread, steps[k].scan)
+    truth = se2_between(ep.poses[i], ep.poses[j])
+    ver = store.verify(i, j, truth + np.array([0.06, -0.04, 0.03]))
+    assert ver.accepted, ver.reason
+    err = se2_between(truth, ver.measured)
+    assert np.hypot(err[0], err[1]) < 0.01 and abs(err[2]) < 0.005
+    assert ver.icp is not None and ver.icp.iterations == 0  # point-to-line, not icp_se2
