@@ -83,6 +83,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         t = time.perf_counter()
         ploc.step(d, odo[k])
         t_pfull.append(time.perf_counter() - t)
+    # the experiment's / online pipeline's setting: planar seeded by KISS-ICP, calibration on
+    scfg = LocalizerConfig(
+        mode="pose_graph",
+        icp={"backend": "planar"},
+        planar={"kiss_seed": True},
+        calibration={"enabled": True},
+    )
+    sloc = Localizer(scfg, cam, (0.0, 0.0, 0.0))
+    t_sfull = []
+    for k, d in enumerate(depths):
+        t = time.perf_counter()
+        sloc.step(d, odo[k])
+        t_sfull.append(time.perf_counter() - t)
     loc_nc = Localizer(
         LocalizerConfig(mode="pose_graph", graph={"report_covariance": False}), cam, (0.0, 0.0, 0.0)
     )
@@ -116,6 +129,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         ),
         ("planar / KISS-ICP odometry time (median)", f"{ms(t_podo) / ms(t_odo):.2f}"),
         ("target (planar): full step median <= 15 ms", "met" if ms(t_pfull) <= 15.0 else "NOT met"),
+        (
+            "Localizer.step pose_graph, planar + KISS seed + calibration, median / p90",
+            f"{ms(t_sfull):.2f} / {ms(t_sfull, 90):.2f} ms",
+        ),
+        (
+            "target (planar + KISS seed): median <= 15 ms",
+            "met" if ms(t_sfull) <= 15.0 else "NOT met",
+        ),
     ]
     w = max(len(r[0]) for r in rows)
     for label, value in rows:

@@ -125,8 +125,9 @@ class IcpConfig(_Section):
 
 
 class PlanarConfig(_Section):
-    """Planar backend (see :class:`localization.planar.PlanarParams`); ``stride`` None = the
-    full image up to 128 columns (``width // 128``, at least 1)."""
+    """Planar backend (see :class:`localization.planar.PlanarParams`); ``stride`` None =
+    ``max(1, width // 112)`` (full resolution up to 223 columns: 1 at 128², 2 at 224²);
+    ``kiss_seed`` also runs KISS-ICP and aligns from its motion too."""
 
     stride: int | None = None
     kiss_seed: bool = False
@@ -297,7 +298,7 @@ def make_odometry(config: LocalizerConfig, camera: CameraModel) -> OdometryBacke
         pc = config.planar.model_dump()
         seed = pc.pop("kiss_seed")
         pstride = pc.pop("stride")
-        pstride = pstride if pstride is not None else max(1, camera.width // 128)
+        pstride = pstride if pstride is not None else max(1, camera.width // 112)
         return PlanarScanOdometry(
             camera,
             cloud=CloudParams(c.min_range, c.max_range, pstride, c.z_band),

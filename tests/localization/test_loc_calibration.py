@@ -82,7 +82,7 @@ def test_implausible_offsets_are_not_applied_and_bad_input_raises() -> None:
         cal.correct((0.1, 0.2))
     for bad in ({"window": 1}, {"min_samples": 0}, {"floor_xy": 0.0}, {"refit_every": 0}):
         with pytest.raises(LocalizationConfigError):
-            CalibrationParams(**bad)  # type: ignore[arg-type]
+            CalibrationParams(**bad)
 
 
 def test_an_offset_never_flips_a_motion() -> None:
