@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -42,6 +42,18 @@ def _frames(size: int, n: int) -> tuple[list[np.ndarray], np.ndarray, CameraMode
         return [world.render_depth(p, cam) for p in poses], odo, cam, "box world"
 
 
+def _timed(
+    step: Callable[[np.ndarray, np.ndarray], object], depths: list[np.ndarray], odo: np.ndarray
+) -> list[float]:
+    """Wall time (s) of ``step(depth, odometry)`` for every frame, in order."""
+    times = []
+    for k, d in enumerate(depths):
+        t = time.perf_counter()
+        step(d, odo[k])
+        times.append(time.perf_counter() - t)
+    return times
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     ap.add_argument("--quick", action="store_true", help="60 frames instead of 300")
@@ -65,24 +77,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         g.add_odometry(s.delta, s.covariance)
         t_graph.append(time.perf_counter() - t)
     loc = Localizer(cfg, cam, (0.0, 0.0, 0.0))
-    t_full = []
-    for k, d in enumerate(depths):
-        t = time.perf_counter()
-        loc.step(d, odo[k])
-        t_full.append(time.perf_counter() - t)
+    t_full = _timed(loc.step, depths, odo)
     pcfg = LocalizerConfig(mode="pose_graph", icp={"backend": "planar"})
     po = make_odometry(pcfg, cam)
-    t_podo = []
-    for k, d in enumerate(depths):
-        t = time.perf_counter()
-        po.step(d, odo[k])
-        t_podo.append(time.perf_counter() - t)
+    t_podo = _timed(po.step, depths, odo)
     ploc = Localizer(pcfg, cam, (0.0, 0.0, 0.0))
-    t_pfull = []
-    for k, d in enumerate(depths):
-        t = time.perf_counter()
-        ploc.step(d, odo[k])
-        t_pfull.append(time.perf_counter() - t)
+    t_pfull = _timed(ploc.step, depths, odo)
     # the experiment's / online pipeline's setting: planar seeded by KISS-ICP, calibration on
     scfg = LocalizerConfig(
         mode="pose_graph",
@@ -91,19 +91,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         calibration={"enabled": True},
     )
     sloc = Localizer(scfg, cam, (0.0, 0.0, 0.0))
-    t_sfull = []
-    for k, d in enumerate(depths):
-        t = time.perf_counter()
-        sloc.step(d, odo[k])
-        t_sfull.append(time.perf_counter() - t)
+    t_sfull = _timed(sloc.step, depths, odo)
     loc_nc = Localizer(
         LocalizerConfig(mode="pose_graph", graph={"report_covariance": False}), cam, (0.0, 0.0, 0.0)
     )
-    t_nc = []
-    for k, d in enumerate(depths):
-        t = time.perf_counter()
-        loc_nc.step(d, odo[k])
-        t_nc.append(time.perf_counter() - t)
+    t_nc = _timed(loc_nc.step, depths, odo)
 
     def ms(x: list[float], q: float = 50) -> float:
         return 1e3 * float(np.percentile(x[1:], q))

@@ -293,6 +293,25 @@ class RecentCloud:
         return best, best_fit
 
 
+def correction_gate(
+    correction: FloatArray, covariance: FloatArray, health: HealthParams, what: str
+) -> str | None:
+    """Why a registration's correction (3,) of the prior is refused — beyond the metre /
+    radian limits or the χ² gate under ``covariance`` (3, 3) — or None when it passes."""
+    d2 = float(correction @ np.linalg.solve(covariance, correction))
+    if (
+        math.hypot(correction[0], correction[1]) > health.max_correction_m
+        or abs(correction[2]) > health.max_correction_rad
+        or d2 > health.max_correction_chi2
+    ):
+        return (
+            f"{what} correction of the prior too large: ({correction[0]:.3f} m, "
+            f"{correction[1]:.3f} m, {correction[2]:.3f} rad), χ² {d2:.1f} under the "
+            f"reported motion's covariance"
+        )
+    return None
+
+
 def calibrated_prior(
     calibration: OdometerCalibration | None, noise: MotionNoise, odometry: ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
@@ -467,18 +486,8 @@ class KissIcpOdometry:
                 c_xy = correction[:2] - float(correction[:2] @ along) * along
                 correction = np.array([c_xy[0], c_xy[1], correction[2]])
             # uncertainty left by earlier fallback/partial steps may be caught up now
-            d2 = float(correction @ np.linalg.solve(prior_cov + self._pending_cov, correction))
-            if (
-                math.hypot(correction[0], correction[1]) > hp.max_correction_m
-                or abs(correction[2]) > hp.max_correction_rad
-                or d2 > hp.max_correction_chi2
-            ):
-                fallback = (
-                    f"ICP correction of the prior too large: "
-                    f"({correction[0]:.3f} m, {correction[1]:.3f} m, {correction[2]:.3f} rad), "
-                    f"χ² {d2:.1f} under the reported motion's covariance"
-                )
-            else:
+            fallback = correction_gate(correction, prior_cov + self._pending_cov, hp, "ICP")
+            if fallback is None:
                 new_pose = se2_compose(prior_pose, correction)
                 if degenerate:
                     src = SOURCE_ICP_PARTIAL

@@ -65,6 +65,7 @@ from localization.odometry import (
     MotionNoise,
     OdometryStep,
     calibrated_prior,
+    correction_gate,
     depth_to_base_grid,
 )
 
@@ -350,19 +351,13 @@ class PlanarScanOdometry:
                 ):
                     est, info, frac = alt
             correction = se2_between(prior_pose, est)
-            d2 = float(correction @ np.linalg.solve(prior_cov + self._pending_cov, correction))
             if frac < pp.min_fitness or not info.any():
                 fallback = f"scan matched poorly: {frac:.2f} of the points < {pp.min_fitness}"
-            elif (
-                math.hypot(correction[0], correction[1]) > hp.max_correction_m
-                or abs(correction[2]) > hp.max_correction_rad
-                or d2 > hp.max_correction_chi2
-            ):
-                fallback = (
-                    f"scan-match correction of the prior too large: ({correction[0]:.3f} m, "
-                    f"{correction[1]:.3f} m, {correction[2]:.3f} rad), χ² {d2:.1f}"
-                )
             else:
+                fallback = correction_gate(
+                    correction, prior_cov + self._pending_cov, hp, "scan-match"
+                )
+            if fallback is None:
                 new_pose = est
                 cw = np.linalg.inv(info + prior_info)
                 cov = r3.T @ cw @ r3 * pp.cov_inflation
