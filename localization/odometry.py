@@ -515,10 +515,10 @@ class KissIcpOdometry:
             if self._started and self.calibration is not None:
                 self.calibration.update(raw, delta)
             self._pending_cov = np.zeros((3, 3))
-        elif self._started and self.calibration is not None:
-            self.calibration.interrupt()
         elif self._started:
             self._pending_cov = self._pending_cov + cov
+            if self.calibration is not None:
+                self.calibration.interrupt()
         if len(frame):
             self._kiss.local_map.update(frame, se2_to_se3(new_pose))
         if self._recent is not None and len(source):

@@ -378,10 +378,10 @@ class PlanarScanOdometry:
             if self.calibration is not None:
                 self.calibration.update(raw, delta)
             self._pending_cov = np.zeros((3, 3))
-        elif self.calibration is not None:
-            self.calibration.interrupt()
         else:
             self._pending_cov = self._pending_cov + cov
+            if self.calibration is not None:
+                self.calibration.interrupt()
         self._pose = new_pose
         last = self._keyframes[-1][0]
         rel = se2_between(last, new_pose)

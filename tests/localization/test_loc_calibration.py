@@ -109,3 +109,23 @@ def test_kiss_odometry_calibrates_on_a_biased_loop(box_episode: Episode) -> None
     assert odo.calibration.offsets[0] == pytest.approx(0.025, abs=0.006)
     assert odo.calibration.offsets[1] == pytest.approx(0.0157, abs=0.004)
     assert r.prior is not None and r.prior_covariance is not None
+
+
+def test_fallback_steps_still_widen_the_next_gate_with_calibration_on() -> None:
+    # a step without a usable scan must add its covariance to the catch-up allowance of the
+    # next registration, whether or not the calibration runs
+    from localization.geometry import CameraModel
+    from localization.planar import PlanarScanOdometry
+    from localization.synthetic import BoxWorld
+
+    cam = CameraModel.from_hfov(64)
+    world = BoxWorld()
+    for odo in (
+        PlanarScanOdometry(cam, calibration=CalibrationParams()),
+        KissIcpOdometry(cam, CloudParams(stride=1), calibration=CalibrationParams()),
+    ):
+        odo.step(world.render_depth((0.0, 0.0, 0.0), cam), np.zeros(3))
+        blank = np.zeros((64, 64), np.float32)
+        blank[30:32, 30:32] = 2.0
+        odo.step(blank, (0.25, 0.0, 0.0))  # few points: prior fallback
+        assert np.trace(odo._pending_cov) > 0
