@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from localization.errors import LocalizationConfigError
-from localization.geometry import as_pose, wrap_angle
+from localization.geometry import as_pose, se2_between, se2_compose, wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -206,8 +206,6 @@ def _lag_residuals(
 ) -> FloatArray:
     """(M, 3) errors of the ``k``-step composed corrected prior against the composed verified
     motion, in the window's start frame, for every window inside one run."""
-    from localization.geometry import se2_between, se2_compose
-
     n = len(corrected)
     starts = [i for i in range(n - k + 1) if runs[i] == runs[i + k - 1]]
     if not starts:

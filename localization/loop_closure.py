@@ -183,6 +183,7 @@ class KeyframeStore:
         self._spread: dict[int, float] = {}
         self._trees: dict[int, cKDTree] = {}
         self._scans: dict[int, Scan2D] = {}
+        self._scan_trees: dict[int, cKDTree] = {}
 
     def __contains__(self, key: int) -> bool:
         return key in self._clouds
@@ -223,7 +224,11 @@ class KeyframeStore:
         if len(ci) < p.min_points or len(cj) < p.min_points:
             return Verification(i, j, g, False, "too few keyframe points", None)
         if i in self._scans and j in self._scans:
-            pose, info, frac, rmse = register_scans(self._scans[j], self._scans[i], g)
+            if i not in self._scan_trees:
+                self._scan_trees[i] = cKDTree(self._scans[i].points)
+            pose, info, frac, rmse = register_scans(
+                self._scans[j], self._scans[i], g, target_tree=self._scan_trees[i]
+            )
             res = IcpResult(pose, frac if info.any() else 0.0, rmse, 0, len(self._scans[j]))
         else:
             if i not in self._trees:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,6 +48,9 @@ from localization.geometry import (
 )
 
 logger = logging.getLogger(__name__)
+
+if TYPE_CHECKING:  # planar imports this module; the annotation only
+    from localization.planar import Scan2D
 
 FloatArray = NDArray[np.float64]
 
@@ -237,7 +240,7 @@ class OdometryStep:
     points: FloatArray
     prior: FloatArray | None = None
     prior_covariance: FloatArray | None = None
-    scan: Any = None
+    scan: Scan2D | None = None
 
 
 @dataclass(frozen=True)

@@ -159,11 +159,14 @@ class CalibrationConfig(_Section):
     enabled: bool = False
     window: int = CalibrationParams.window
     min_samples: int = CalibrationParams.min_samples
+    refit_every: int = CalibrationParams.refit_every
     sigma_inflation: float = CalibrationParams.sigma_inflation
     floor_xy: float = CalibrationParams.floor_xy
     floor_theta: float = CalibrationParams.floor_theta
     max_offset_m: float = CalibrationParams.max_offset_m
     max_offset_rad: float = CalibrationParams.max_offset_rad
+    move_threshold: float = CalibrationParams.move_threshold
+    turn_threshold: float = CalibrationParams.turn_threshold
 
 
 class HealthConfig(_Section):

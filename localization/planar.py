@@ -300,7 +300,7 @@ class PlanarScanOdometry:
         if not valid.any():
             raise DepthError("depth has no valid return inside the range limits")
         scan = vertical_scan(base, valid, self.cloud.z_band, self.params)
-        closure_pts = self._closure_cloud(depth)
+        closure_pts = self._closure_cloud(depth, base, valid)
         kiss_delta = self.kiss_seed.step(depth, prior).delta if self.kiss_seed else None
         spread = _normal_spread(scan)
         hp, pp = self.health_params, self.params
@@ -404,10 +404,15 @@ class PlanarScanOdometry:
             scan,
         )
 
-    def _closure_cloud(self, depth: ArrayLike) -> FloatArray:
+    def _closure_cloud(
+        self, depth: ArrayLike, base: FloatArray, valid: NDArray[np.bool_]
+    ) -> FloatArray:
         c = self.cloud
-        coarse = CloudParams(c.min_range, c.max_range, 2 * c.stride, c.z_band)
-        base, valid = depth_to_base_grid(depth, self.camera, coarse)
+        if c.pool:  # a pooled grid is not a subsample of the image: back-project again
+            coarse = CloudParams(c.min_range, c.max_range, 2 * c.stride, c.z_band)
+            base, valid = depth_to_base_grid(depth, self.camera, coarse)
+        else:  # every other sample of the stride-s grid is the stride-2s grid
+            base, valid = base[::2, ::2], valid[::2, ::2]
         z = base[..., 2]
         keep = valid & (z >= c.z_band[0]) & (z <= c.z_band[1])
         return voxel_downsample(base[keep], self.closure_voxel)
@@ -470,16 +475,21 @@ def align_point_to_line(
 
 
 def register_scans(
-    source: Scan2D, target: Scan2D, initial: ArrayLike, params: PlanarParams | None = None
+    source: Scan2D,
+    target: Scan2D,
+    initial: ArrayLike,
+    params: PlanarParams | None = None,
+    target_tree: cKDTree | None = None,
 ) -> tuple[FloatArray, FloatArray, float, float]:
     """Point-to-line registration of ``source`` onto ``target`` (both base-frame scans, e.g.
     two keyframes of a loop closure) from ``initial`` (3,) = the guessed pose of the source
     frame in the target frame, without a prior. Returns ``(pose (3,), information (3, 3),
-    matched fraction, residual RMSE m)``; see :func:`align_point_to_line`."""
+    matched fraction, residual RMSE m)``; see :func:`align_point_to_line`. ``target_tree``:
+    a cKDTree over ``target.points`` to reuse (built when None)."""
     g = as_pose(initial, "initial").reshape(3)
     if len(target) < 3 or len(source) < 3:
         return g.copy(), np.zeros((3, 3)), 0.0, math.inf
-    tree = cKDTree(target.points)
+    tree = target_tree if target_tree is not None else cKDTree(target.points)
     return align_point_to_line(
         source,
         target.points,

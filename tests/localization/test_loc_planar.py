@@ -181,3 +181,14 @@ def test_loop_closure_verification_uses_the_scans(box_episode: Episode) -> None:
     err = se2_between(truth, ver.measured)
     assert np.hypot(err[0], err[1]) < 0.01 and abs(err[2]) < 0.005
     assert ver.icp is not None and ver.icp.iterations == 0  # point-to-line, not icp_se2
+
+
+def test_closure_cloud_is_the_wall_band_at_twice_the_stride() -> None:
+    from localization.odometry import depth_to_base_points
+
+    for size, stride in ((64, 1), (100, 3)):
+        cam = CameraModel.from_hfov(size)
+        d = BoxWorld().render_depth((0.3, -0.2, 0.4), cam)
+        r = PlanarScanOdometry(cam, CloudParams(stride=stride)).step(d, np.zeros(3))
+        ref = depth_to_base_points(d, cam, CloudParams(stride=2 * stride, voxel=0.05))
+        np.testing.assert_array_equal(np.sort(r.points, axis=0), np.sort(ref, axis=0))
