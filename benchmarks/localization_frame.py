@@ -25,12 +25,14 @@ from localization.graph import PoseGraph
 from localization.pipeline import make_odometry
 
 
-def _frames(size: int, n: int) -> tuple[list[np.ndarray], np.ndarray, CameraModel, str]:
+def _frames(
+    size: int, n: int, preset: str = "seed_noisy"
+) -> tuple[list[np.ndarray], np.ndarray, CameraModel, str]:
     try:
         from evaluation.experiments.localization_ate import record_episode
 
-        rec = record_episode("seed_noisy", 3, n - 1, size)
-        return list(rec.depth), rec.odometry, rec.camera, "semreg.sim house 3, seed_noisy"
+        rec = record_episode(preset, 3, n - 1, size)
+        return list(rec.depth), rec.odometry, rec.camera, f"semreg.sim house 3, {preset}"
     except ImportError:
         from localization.synthetic import BoxWorld, biased_odometry, box_world_loop
 
@@ -83,7 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_podo = _timed(po.step, depths, odo)
     ploc = Localizer(pcfg, cam, (0.0, 0.0, 0.0))
     t_pfull = _timed(ploc.step, depths, odo)
-    # the experiment's / online pipeline's setting: planar seeded by KISS-ICP, calibration on
+    # the earlier experiment setting: planar seeded by KISS-ICP, calibration on
     scfg = LocalizerConfig(
         mode="pose_graph",
         icp={"backend": "planar"},
@@ -92,6 +94,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     sloc = Localizer(scfg, cam, (0.0, 0.0, 0.0))
     t_sfull = _timed(sloc.step, depths, odo)
+    # the experiment's setting for each preset (planar + correlative search; the calibration
+    # on for seed_noisy, off for the bare commands of actuation_only, whose wider prior also
+    # widens the correlative window)
+    try:
+        from evaluation.experiments.localization_ate import default_experiment_config
+
+        ccfg = default_experiment_config("seed_noisy")
+        acfg = default_experiment_config("actuation_only")
+    except ImportError:
+        planar = {"correlative": True, "min_fitness": 0.2}
+        ccfg = LocalizerConfig(
+            icp={"backend": "planar"}, planar=planar, calibration={"enabled": True}
+        )
+        acfg = LocalizerConfig(icp={"backend": "planar"}, planar=planar)
+    cloc = Localizer(ccfg, cam, (0.0, 0.0, 0.0))
+    t_cfull = _timed(cloc.step, depths, odo)
+    a_depths, a_odo, a_cam, a_source = _frames(args.size, n, "actuation_only")
+    aloc = Localizer(acfg, a_cam, (0.0, 0.0, 0.0))
+    t_afull = _timed(aloc.step, a_depths, a_odo)
     loc_nc = Localizer(
         LocalizerConfig(mode="pose_graph", graph={"report_covariance": False}), cam, (0.0, 0.0, 0.0)
     )
@@ -126,8 +147,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{ms(t_sfull):.2f} / {ms(t_sfull, 90):.2f} ms",
         ),
         (
-            "target (planar + KISS seed): median <= 15 ms",
-            "met" if ms(t_sfull) <= 15.0 else "NOT met",
+            "Localizer.step pose_graph, experiment setting (seed_noisy), median / p90",
+            f"{ms(t_cfull):.2f} / {ms(t_cfull, 90):.2f} ms",
+        ),
+        (
+            f"  experiment setting (actuation_only; {a_source}), median / p90",
+            f"{ms(t_afull):.2f} / {ms(t_afull, 90):.2f} ms",
+        ),
+        ("correlative / KISS-seeded full step time (median)", f"{ms(t_cfull) / ms(t_sfull):.2f}"),
+        (
+            "target (experiment setting, both presets): median <= 15 ms",
+            "met" if max(ms(t_cfull), ms(t_afull)) <= 15.0 else "NOT met",
         ),
     ]
     w = max(len(r[0]) for r in rows)

@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from localization.errors import LocalizationConfigError, LoopClosureError
 from localization.geometry import as_pose, se2_between, se2_compose, voxel_downsample, wrap_angle
-from localization.planar import Scan2D, register_scans
+from localization.planar import Scan2D, merge_scans, register_scans
 
 FloatArray = NDArray[np.float64]
 
@@ -106,6 +106,10 @@ def icp_se2(
     return IcpResult(pose, fitness, rmse, it, len(src))
 
 
+#: grid (m) of a verification submap, the planar backend's scan grid
+_SUBMAP_VOXEL = 0.03
+
+
 @dataclass(frozen=True)
 class LoopClosureParams:
     """Candidate search and verification thresholds (metres, radians, steps)."""
@@ -124,12 +128,15 @@ class LoopClosureParams:
     min_normal_spread: float = 0.05
     sigma_xy: float = 0.08
     sigma_theta: float = 0.05
+    submap: int = 0
 
     def __post_init__(self) -> None:
         if self.min_gap < 1 or self.check_every < 1 or self.max_candidates < 1:
             raise LocalizationConfigError("min_gap, check_every, max_candidates must be >= 1")
         if not (self.radius > 0 and self.max_angle > 0 and 0 < self.min_fitness <= 1):
             raise LocalizationConfigError("radius, max_angle > 0 and 0 < min_fitness <= 1 needed")
+        if self.submap < 0:
+            raise LocalizationConfigError(f"submap must be >= 0, got {self.submap}")
         if not (self.sigma_xy > 0 and self.sigma_theta > 0 and self.max_rmse > 0):
             raise LocalizationConfigError("sigma_xy, sigma_theta, max_rmse must be > 0")
 
@@ -216,19 +223,42 @@ class KeyframeStore:
             raise LoopClosureError(f"no keyframe cloud for key {key}")
         return self._clouds[key]
 
-    def verify(self, i: int, j: int, guess: ArrayLike) -> Verification:
-        """Register cloud j onto cloud i from ``guess`` = estimated pose of j in i's frame."""
+    def has_scan(self, key: int) -> bool:
+        """Whether ``key`` has a planar scan (verification is point-to-line then)."""
+        return key in self._scans
+
+    def verify(
+        self,
+        i: int,
+        j: int,
+        guess: ArrayLike,
+        neighbours: dict[int, FloatArray] | None = None,
+    ) -> Verification:
+        """Register cloud j onto cloud i from ``guess`` = estimated pose of j in i's frame.
+
+        ``neighbours``: other keys with scans and their estimated poses (3,) in i's frame;
+        when given (and i, j have scans) j's scan is registered onto i's scan merged with
+        theirs — a submap whose wider view constrains the heading better than one frame."""
         p = self.params
         ci, cj = self.cloud(i), self.cloud(j)
         g = as_pose(guess, "guess").reshape(3)
         if len(ci) < p.min_points or len(cj) < p.min_points:
             return Verification(i, j, g, False, "too few keyframe points", None)
         if i in self._scans and j in self._scans:
-            if i not in self._scan_trees:
-                self._scan_trees[i] = cKDTree(self._scans[i].points)
-            pose, info, frac, rmse = register_scans(
-                self._scans[j], self._scans[i], g, target_tree=self._scan_trees[i]
-            )
+            near = {m: q for m, q in (neighbours or {}).items() if m in self._scans and m != i}
+            if near:
+                keys = [i, *near]
+                target = merge_scans(
+                    [self._scans[m] for m in keys],
+                    [np.zeros(3), *near.values()],
+                    _SUBMAP_VOXEL,
+                )
+                tree = cKDTree(target.points)
+            else:
+                if i not in self._scan_trees:
+                    self._scan_trees[i] = cKDTree(self._scans[i].points)
+                target, tree = self._scans[i], self._scan_trees[i]
+            pose, info, frac, rmse = register_scans(self._scans[j], target, g, target_tree=tree)
             res = IcpResult(pose, frac if info.any() else 0.0, rmse, 0, len(self._scans[j]))
         else:
             if i not in self._trees:

@@ -127,7 +127,9 @@ class IcpConfig(_Section):
 class PlanarConfig(_Section):
     """Planar backend (see :class:`localization.planar.PlanarParams`); ``stride`` None =
     ``max(1, width // 112)`` (full resolution up to 223 columns: 1 at 128², 2 at 224²);
-    ``kiss_seed`` also runs KISS-ICP and aligns from its motion too."""
+    ``kiss_seed`` also runs KISS-ICP and aligns from its motion too; ``correlative`` also
+    aligns from the best pose of an exhaustive search around the prior
+    (:func:`localization.planar.correlative_search`)."""
 
     stride: int | None = None
     kiss_seed: bool = False
@@ -149,6 +151,23 @@ class PlanarConfig(_Section):
     cov_inflation: float = PlanarParams.cov_inflation
     cov_floor_xy: float = PlanarParams.cov_floor_xy
     cov_floor_theta: float = PlanarParams.cov_floor_theta
+    seed_tolerance: tuple[float, float] = PlanarParams.seed_tolerance
+    inflate_prior: bool = PlanarParams.inflate_prior
+    correlative: bool = PlanarParams.correlative
+    correlative_step: tuple[float, float] = PlanarParams.correlative_step
+    correlative_max_span: tuple[float, float] = PlanarParams.correlative_max_span
+    correlative_points: int = PlanarParams.correlative_points
+    correlative_cap: float = PlanarParams.correlative_cap
+
+    def __init__(self, **data: Any) -> None:
+        super().__init__(**data)
+        # value checks live in the component; run them now, not at make_odometry
+        d = self.model_dump()
+        del d["kiss_seed"], d["stride"]
+        try:
+            PlanarParams(**d)
+        except LocalizationConfigError as exc:
+            raise LocalizationConfigError(f"PlanarConfig: {exc}") from exc
 
 
 class CalibrationConfig(_Section):
@@ -228,6 +247,7 @@ class LoopConfig(_Section):
     min_normal_spread: float = LoopClosureParams.min_normal_spread
     sigma_xy: float = LoopClosureParams.sigma_xy
     sigma_theta: float = LoopClosureParams.sigma_theta
+    submap: int = LoopClosureParams.submap
     gnc: bool = True
     gnc_inlier_chi2: float = 11.34
     gnc_every: int = 30
@@ -309,12 +329,16 @@ def make_odometry(config: LocalizerConfig, camera: CameraModel) -> OdometryBacke
             health=HealthParams(**h.model_dump()),
             noise=make_noise(config),
             calibration=make_calibration(config),
-            kiss_seed=_make_kiss(config, camera) if seed else None,
+            # the seed is fed the already-calibrated prior: calibrating it again would learn
+            # near-zero offsets and replace the prior's covariance with its own estimate
+            kiss_seed=_make_kiss(config, camera, calibrated=False) if seed else None,
         )
     return _make_kiss(config, camera)
 
 
-def _make_kiss(config: LocalizerConfig, camera: CameraModel) -> KissIcpOdometry:
+def _make_kiss(
+    config: LocalizerConfig, camera: CameraModel, calibrated: bool = True
+) -> KissIcpOdometry:
     c, i, h = config.cloud, config.icp, config.health
     stride = c.stride if c.stride is not None else max(1, camera.width // 56)
     return KissIcpOdometry(
@@ -329,7 +353,7 @@ def _make_kiss(config: LocalizerConfig, camera: CameraModel) -> KissIcpOdometry:
         heading_offsets=i.heading_offsets,
         health=HealthParams(**h.model_dump()),
         noise=make_noise(config),
-        calibration=make_calibration(config),
+        calibration=make_calibration(config) if calibrated else None,
     )
 
 
@@ -595,9 +619,16 @@ class Localizer:
         correction: PoseCorrection | None = None
         accepted = False
         before = est.copy()
+        w = self._loop_params.submap
         for j in find_candidates(est, k, self._loop_params, eligible):
             guess = se2_between(est[j], est[k])
-            ver = self._keyframes.verify(j, k, guess)
+            # the submap's neighbours all lie before the gap, so none shares the query's drift
+            near = {
+                m: se2_between(est[j], est[m])
+                for m in range(max(0, j - w), min(j + w, k - self._loop_params.min_gap) + 1)
+                if m != j and self._keyframes.has_scan(m)
+            }
+            ver = self._keyframes.verify(j, k, guess, near or None)
             if not ver.accepted:
                 events.append(LoopClosureEvent(j, k, False, ver.reason, None))
                 continue

@@ -27,9 +27,19 @@ One frame (:meth:`PlanarScanOdometry.step`):
    estimate far from the prior (the same χ² / metre / radian gates as the KISS-ICP backend)
    → the reported motion; the scan's information along some horizontal direction below the
    prior's → ``source = "icp_partial"`` with the direction in ``fallback``.
-4. Covariance of the step: the inverse of the MAP information (scan + prior), mapped to the
-   base frame at the start of the step, inflated by ``cov_inflation`` and floored (a
-   Hessian covariance ignores correlated and biased residuals, so it is overconfident).
+4. Covariance of the step: the inverse of the MAP information — the scan's information
+   divided by ``cov_inflation`` (a Hessian covariance ignores correlated and biased
+   residuals, so it is overconfident) plus the prior's — mapped to the base frame at the
+   start of the step and floored. Directions the scan does not constrain keep the prior's
+   variance; inflating the whole MAP covariance instead (``inflate_prior``, the first
+   version) made long stretches of partial steps look metres uncertain, which widened the
+   loop-closure gate and let false closures through.
+
+A second starting point for step 2 (``correlative``): :func:`correlative_search` scores every
+pose of the prior's ±3σ window on a grid against a distance transform of the local map; the
+alignment runs from its best pose too and the lower truncated cost wins (as for the optional
+KISS-ICP seed). Bare commanded motion under actuation noise is off by up to 0.2 m / 0.3 rad,
+where the heading search at the prior's translation picks a wrong heading.
 
 Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
 is the first frame's base frame; poses (x [m], y [m], θ [rad]).
@@ -42,6 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
 from localization.calibration import CalibrationParams, OdometerCalibration
@@ -85,7 +96,13 @@ class PlanarParams:
     ``range_sigma``: ``(a, b)`` of the point weights' σ(r) = a + b·r². ``min_points``,
     ``min_fitness``: fallback when fewer scan points / matched fraction. ``normal_agreement``:
     minimum cosine between scan and map normals of a correspondence. ``cov_inflation``,
-    ``cov_floor_xy``, ``cov_floor_theta``: see the module docstring (step 4).
+    ``cov_floor_xy``, ``cov_floor_theta``, ``inflate_prior``: see the module docstring (step
+    4). ``seed_tolerance`` (m, rad): a second start this close to the first result is not
+    aligned again. ``correlative``: also align from the best pose of
+    :func:`correlative_search` over ±3σ of the prior (σ including the steps since the last
+    full registration), at most ``correlative_max_span`` (m, rad), on a grid of
+    ``correlative_step`` (m, rad), with every n-th scan point (n = ⌊N / correlative_points⌋,
+    at least 1) and the distance cap ``correlative_cap`` (m).
     """
 
     voxel: float = 0.03
@@ -106,6 +123,13 @@ class PlanarParams:
     cov_inflation: float = 4.0
     cov_floor_xy: float = 0.005
     cov_floor_theta: float = 0.003
+    seed_tolerance: tuple[float, float] = (0.005, 0.003)
+    inflate_prior: bool = False
+    correlative: bool = False
+    correlative_step: tuple[float, float] = (0.04, 0.03)
+    correlative_max_span: tuple[float, float] = (0.4, 0.5)
+    correlative_points: int = 150
+    correlative_cap: float = 0.1
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
@@ -124,6 +148,15 @@ class PlanarParams:
             )
         if not (self.cov_floor_xy >= 0 and self.cov_floor_theta >= 0):
             raise LocalizationConfigError("covariance floors must be >= 0")
+        corr = (*self.correlative_step, *self.correlative_max_span, self.correlative_cap)
+        if not all(math.isfinite(v) and v > 0 for v in corr) or self.correlative_points < 1:
+            raise LocalizationConfigError(
+                "correlative steps, spans and cap must be finite and > 0, points >= 1"
+            )
+        if not all(math.isfinite(v) and v >= 0 for v in self.seed_tolerance):
+            raise LocalizationConfigError(
+                f"seed_tolerance must be finite (m, rad) >= 0: {self.seed_tolerance}"
+            )
 
 
 @dataclass(frozen=True)
@@ -153,6 +186,26 @@ def _grid_merge(p: FloatArray, n: FloatArray, w: FloatArray, voxel: float) -> Sc
     # a cell whose normals disagree (a corner, both sides of a thin board) has no line
     ok = ln > 0.5 * sw
     return Scan2D(pts[ok] / sw[ok, None], nn[ok] / ln[ok, None], sw[ok])
+
+
+def merge_scans(scans: list[Scan2D], poses: list[FloatArray], voxel: float) -> Scan2D:
+    """Scans (each in its own base frame) placed at ``poses`` (3,) in a common frame and
+    merged on a ``voxel`` grid (weighted means of points and normals; cells whose normals
+    disagree are dropped) → one :class:`Scan2D` in that frame."""
+    if not scans:
+        return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    pts, nrm, wts = [], [], []
+    for pose, s in zip(poses, scans, strict=True):
+        r = _rot(float(pose[2]))
+        pts.append(s.points @ r.T + np.asarray(pose[:2]))
+        nrm.append(s.normals @ r.T)
+        wts.append(s.weights)
+    return _grid_merge(np.concatenate(pts), np.concatenate(nrm), np.concatenate(wts), voxel)
+
+
+def _within(rel: FloatArray, tol: tuple[float, float]) -> bool:
+    """Whether a relative pose (3,) is within ``tol`` = (metres, radians)."""
+    return math.hypot(rel[0], rel[1]) <= tol[0] and abs(float(wrap_angle(rel[2]))) <= tol[1]
 
 
 def _rot(theta: float) -> FloatArray:
@@ -257,15 +310,8 @@ class PlanarScanOdometry:
 
     # ---------------------------------------------------------------------------- map
     def _rebuild(self) -> None:
-        pts, nrm, wts = [], [], []
-        for pose, s in self._keyframes[-self.params.window :]:
-            r = _rot(float(pose[2]))
-            pts.append(s.points @ r.T + pose[:2])
-            nrm.append(s.normals @ r.T)
-            wts.append(s.weights)
-        m = _grid_merge(
-            np.concatenate(pts), np.concatenate(nrm), np.concatenate(wts), self.params.voxel
-        )
+        kfs = self._keyframes[-self.params.window :]
+        m = merge_scans([s for _, s in kfs], [p for p, _ in kfs], self.params.voxel)
         self._map = (m.points, m.normals, cKDTree(m.points)) if len(m) else None
 
     def _truncated_cost(self, pose: FloatArray, pts: FloatArray) -> float:
@@ -277,6 +323,29 @@ class PlanarScanOdometry:
         ok = np.isfinite(d)
         r = np.einsum("ij,ij->i", mn[i[ok]], w[ok] - mp[i[ok]])
         return float(np.sum(np.minimum(r**2, cap**2)) + (~ok).sum() * cap**2)
+
+    def _correlative_seed(
+        self, scan: Scan2D, prior_pose: FloatArray, prior_cov: FloatArray
+    ) -> FloatArray:
+        """Best pose of an exhaustive search within ±3σ of the prior (σ including earlier
+        fallback steps' uncertainty, capped by ``correlative_max_span``), see
+        :func:`correlative_search`."""
+        assert self._map is not None
+        pp = self.params
+        var = prior_cov + self._pending_cov
+        sxy = 3.0 * math.sqrt(float(np.linalg.eigvalsh(var[:2, :2])[-1]))
+        sth = 3.0 * math.sqrt(float(var[2, 2]))
+        step_xy, step_th = pp.correlative_step
+        n = max(1, len(scan) // pp.correlative_points)
+        pose, _, _ = correlative_search(
+            scan.points[::n],
+            self._map[0],
+            prior_pose,
+            (min(sxy, pp.correlative_max_span[0]), min(sth, pp.correlative_max_span[1])),
+            (step_xy, step_th),
+            pp.correlative_cap,
+        )
+        return pose
 
     def _align(
         self, scan: Scan2D, start: FloatArray, mu: FloatArray, prior_info: FloatArray
@@ -342,8 +411,15 @@ class PlanarScanOdometry:
                 ]
                 start = prior_pose + np.array([0.0, 0.0, offs[int(np.argmin(costs))]])
             est, info, frac = self._align(scan, start, prior_pose, prior_info)
+            seeds = []
             if kiss_delta is not None:
-                alt = self._align(scan, se2_compose(self._pose, kiss_delta), prior_pose, prior_info)
+                seeds.append(se2_compose(self._pose, kiss_delta))
+            if pp.correlative:
+                seeds.append(self._correlative_seed(scan, prior_pose, prior_cov))
+            for seed in seeds:
+                if _within(se2_between(est, seed), pp.seed_tolerance):
+                    continue  # it would converge to the same minimum
+                alt = self._align(scan, seed, prior_pose, prior_info)
                 if alt[1].any() and (
                     not info.any()
                     or self._truncated_cost(alt[0], scan.points)
@@ -359,8 +435,10 @@ class PlanarScanOdometry:
                 )
             if fallback is None:
                 new_pose = est
-                cw = np.linalg.inv(info + prior_info)
-                cov = r3.T @ cw @ r3 * pp.cov_inflation
+                if pp.inflate_prior:
+                    cov = r3.T @ np.linalg.inv(info + prior_info) @ r3 * pp.cov_inflation
+                else:
+                    cov = r3.T @ np.linalg.inv(info / pp.cov_inflation + prior_info) @ r3
                 cov = 0.5 * (cov + cov.T) + np.diag(
                     [pp.cov_floor_xy**2, pp.cov_floor_xy**2, pp.cov_floor_theta**2]
                 )
@@ -472,6 +550,63 @@ def align_point_to_line(
         if np.abs(step).max() < 1e-6 and gate <= p.min_gate:
             break
     return pose, info, frac, rmse
+
+
+def correlative_search(
+    points: FloatArray,
+    map_points: FloatArray,
+    center: FloatArray,
+    span: tuple[float, float],
+    step: tuple[float, float],
+    cap: float,
+) -> tuple[FloatArray, float, float]:
+    """Exhaustive (correlative) search of the poses ``center + (dx, dy, dθ)`` with
+    ``|dx|, |dy| ≤ span[0]`` (m) and ``|dθ| ≤ span[1]`` (rad) on a grid of ``step``, for the
+    one that puts the scan ``points`` (N, 2, base frame) closest to ``map_points`` (M, 2,
+    odometry frame).
+
+    The cost of a pose is the mean of ``min(d, cap)²`` over the points, ``d`` the distance to
+    the nearest map point, looked up in a Euclidean distance transform of the map rasterised
+    at ``step[0] / 2`` over the region the rotated and shifted scan can reach — a coarse
+    global search that does not depend on a starting point, unlike Gauss–Newton, so it
+    recovers prior errors of several grid steps (bare commanded motion under actuation
+    noise). Returns ``(best pose (3,), its cost, the cost at center)`` (costs in m²).
+    """
+    c = np.asarray(center, dtype=np.float64).reshape(3)
+    if len(points) == 0 or len(map_points) == 0:
+        return c.copy(), cap * cap, cap * cap
+    cell = 0.5 * step[0]
+    nth = math.floor(span[1] / step[1] + 1e-9)
+    nxy = math.floor(span[0] / step[0] + 1e-9)
+    dth = np.arange(-nth, nth + 1) * step[1]
+    dxy = np.arange(-nxy, nxy + 1) * step[0]
+    th = c[2] + dth
+    cs, sn = np.cos(th), np.sin(th)
+    # (H, N, 2): the scan rotated by each heading, translated to the centre
+    rx = cs[:, None] * points[None, :, 0] - sn[:, None] * points[None, :, 1] + c[0]
+    ry = sn[:, None] * points[None, :, 0] + cs[:, None] * points[None, :, 1] + c[1]
+    reach = dxy[-1] + cap
+    lo = np.array([rx.min() - reach, ry.min() - reach])
+    hi = np.array([rx.max() + reach, ry.max() + reach])
+    shape = np.ceil((hi - lo) / cell).astype(np.int64) + 1
+    inside = np.all((map_points >= lo) & (map_points <= hi), axis=1)
+    grid = np.ones(tuple(shape), dtype=bool)
+    mk = np.floor((map_points[inside] - lo) / cell).astype(np.int64)
+    grid[mk[:, 0], mk[:, 1]] = False
+    if grid.all():
+        return c.copy(), cap * cap, cap * cap
+    dist = np.minimum(distance_transform_edt(grid) * cell, cap)
+    cost_grid = dist * dist
+    ox, oy = np.meshgrid(dxy, dxy, indexing="ij")
+    ox, oy = ox.ravel(), oy.ravel()  # (T,)
+    ix = np.floor((rx[:, None, :] + ox[None, :, None] - lo[0]) / cell).astype(np.int64)
+    iy = np.floor((ry[:, None, :] + oy[None, :, None] - lo[1]) / cell).astype(np.int64)
+    # every index is inside the grid by construction (reach covers the offsets)
+    costs = cost_grid[ix, iy].mean(axis=2)  # (H, T)
+    h, t = np.unravel_index(int(np.argmin(costs)), costs.shape)
+    at_center = float(costs[nth, len(ox) // 2])
+    best = np.array([c[0] + ox[t], c[1] + oy[t], float(wrap_angle(th[h]))])
+    return best, float(costs[h, t]), at_center
 
 
 def register_scans(

@@ -4,9 +4,11 @@ pose graph (clean and with injected false loop closures) in simulated houses.
 Per episode: a procedurally generated house (``semreg.sim.generate_house``), an
 :class:`~semreg.sim.Env` with a noise preset, and a simple depth-aware exploring policy
 (:func:`explore_action`: forward while the centre of the view is clear, otherwise turn a
-random 30–90° away; occasional random short turns). The observations are recorded once; one
-KISS-ICP run is replayed (:meth:`localization.Localizer.step_odometry`) into the ICP, filter
-and pose-graph estimators so they see identical odometry. For the outlier rows, false loop
+random 30–90° away; occasional random short turns). The observations are recorded once;
+odometry is run once per registration backend (KISS-ICP and planar, reported as
+``icp_kiss`` / ``icp_planar``) and the configured backend's run is replayed
+(:meth:`localization.Localizer.step_odometry`) into the filter and pose-graph estimators so
+they see identical odometry. For the outlier rows, false loop
 closures are injected through :meth:`localization.Localizer.add_loop_closure` at random steps
 (half between poses within 2 m in the current estimate, half between random poses; the
 measurement a plausible-looking random relative pose within 1 m / 0.8 rad that is wrong by at
@@ -373,9 +375,16 @@ def run_localization_ate(
 PLANAR_DRIFT_SCALE = 2.0
 
 
+#: The planar backend's settings in the experiment (and the online pipeline's default): the
+#: correlative search as a second start, and the matched-fraction fallback at 0.2 instead of
+#: 0.3 — chosen on seed-0 episodes (docs/results/localization.md).
+PLANAR_SETTING: dict[str, Any] = {"correlative": True, "min_fitness": 0.2}
+
+
 def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
-    """The Localizer settings the experiment uses (chosen on episodes 0–9 of seed 0, see
-    docs/results/localization.md): the planar point-to-line backend seeded by KISS-ICP, with
+    """The Localizer settings the experiment uses (chosen on seed-0 episodes, see
+    docs/results/localization.md): the planar point-to-line backend with
+    :data:`PLANAR_SETTING` (the correlative search as a second start), with
     the reported motion's covariance matched to the preset's odometry source.
     ``seed_noisy`` reports the executed motion through a biased pose sensor, so the online
     odometer calibration is on; ``actuation_only`` reports the bare command while LoCoBot
@@ -385,7 +394,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     if preset == "actuation_only":
         return LocalizerConfig(
             icp={"backend": "planar"},
-            planar={"kiss_seed": True},
+            planar=PLANAR_SETTING,
             calibration={"enabled": False},
             graph={"drift_scale": PLANAR_DRIFT_SCALE},
             noise={
@@ -398,7 +407,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
         )
     return LocalizerConfig(
         icp={"backend": "planar"},
-        planar={"kiss_seed": True},
+        planar=PLANAR_SETTING,
         calibration={"enabled": True},
         graph={"drift_scale": PLANAR_DRIFT_SCALE},
     )

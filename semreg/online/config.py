@@ -54,8 +54,9 @@ class LocalizationMode(_ResolvableEnum):
     """Where the pose used for mapping comes from.
 
     ``ground_truth`` reads ``obs["pose"]`` (simulator only); ``odometry`` integrates the
-    reported odometry; ``filter`` is the UKF/EKF baseline; ``icp`` is KISS-ICP odometry;
-    ``pose_graph`` is KISS-ICP + GTSAM with loop closures and keyframe re-fusion.
+    reported odometry; ``filter`` is the UKF/EKF baseline; ``icp`` is scan-matching odometry
+    (the backend of ``LocalizationConfig.options``: planar point-to-line by default, or
+    KISS-ICP); ``pose_graph`` adds GTSAM with loop closures and keyframe re-fusion.
     """
 
     GROUND_TRUTH = "ground_truth"
@@ -166,7 +167,7 @@ class MapConfig(_Section):
 def _default_localization_options() -> dict[str, dict[str, Any]]:
     return {
         "icp": {"backend": "planar"},
-        "planar": {"kiss_seed": True},
+        "planar": {"correlative": True, "min_fitness": 0.2},
         "calibration": {"enabled": True},
     }
 
@@ -179,7 +180,7 @@ class LocalizationConfig(_Section):
     refuse_on_correction: bool = True
     #: Sections of ``localization.LocalizerConfig`` to override, e.g. ``{"loop": {...}}``.
     #: The default is the accuracy-first setting measured in docs/results/localization.md:
-    #: planar point-to-line odometry seeded by KISS-ICP, with the online odometer
+    #: planar point-to-line odometry with the correlative search, with the online odometer
     #: calibration (right for an exact or a biased odometer such as the simulator's
     #: ``none`` / ``seed_noisy``; switch it off for bare commanded motion,
     #: ``{"calibration": {"enabled": False}}``). ``{}`` = the library defaults (KISS-ICP).

@@ -16,9 +16,16 @@ from localization.odometry import (
     CloudParams,
     KissIcpOdometry,
     MotionNoise,
+    depth_to_base_grid,
 )
 from localization.pipeline import make_odometry
-from localization.planar import PlanarParams, PlanarScanOdometry, vertical_scan
+from localization.planar import (
+    PlanarParams,
+    PlanarScanOdometry,
+    correlative_search,
+    merge_scans,
+    vertical_scan,
+)
 from localization.synthetic import BoxWorld
 
 
@@ -86,6 +93,23 @@ def test_blank_wall_keeps_the_prior_along_it() -> None:
     assert r.covariance[1, 1] > 4 * r.covariance[0, 0]
 
 
+def test_covariance_inflation_applies_to_the_scan_not_the_prior() -> None:
+    # along a blank wall the step is the prior's: its variance there must be the prior's,
+    # not cov_inflation times it (that made long partial stretches look metres uncertain)
+    cam = CameraModel.from_hfov(64)
+    world = BoxWorld(x0=-5.0, y0=-40.0, x1=1.5, y1=40.0, ceiling=30.0, boxes=())
+    prior_var = MotionNoise().prior_covariance((0.0, 0.2, 0.0))[1, 1]
+    var = {}
+    for inflate in (False, True):
+        odo = PlanarScanOdometry(cam, params=PlanarParams(inflate_prior=inflate))
+        odo.step(world.render_depth((0.0, 0.0, 0.0), cam), np.zeros(3))
+        r = odo.step(world.render_depth((0.0, 0.25, 0.0), cam), (0.0, 0.20, 0.0))
+        assert r.source == SOURCE_ICP_PARTIAL
+        var[inflate] = r.covariance[1, 1]
+    assert 0.9 * prior_var < var[False] <= prior_var + PlanarParams().cov_floor_xy ** 2 + 1e-12
+    assert var[True] == pytest.approx(4.0 * var[False], rel=0.1)
+
+
 def test_few_points_and_poor_match_fall_back() -> None:
     cam = CameraModel.from_hfov(64)
     odo = PlanarScanOdometry(cam)
@@ -149,9 +173,16 @@ def test_scan_normals_face_the_sensor_and_are_unit() -> None:
     assert np.all(np.einsum("ij,ij->i", s.normals, s.points) < 0)
 
 
-def test_localizer_pose_graph_with_planar_backend(box_episode: Episode) -> None:
+@pytest.mark.parametrize(
+    "extra",
+    [{}, {"planar": {"correlative": True, "min_fitness": 0.2}, "loop": {"submap": 3}}],
+    ids=["defaults", "correlative+submap"],
+)
+def test_localizer_pose_graph_with_planar_backend(
+    box_episode: Episode, extra: dict[str, dict[str, object]]
+) -> None:
     ep = box_episode
-    cfg = LocalizerConfig(mode="pose_graph", icp={"backend": "planar"})
+    cfg = LocalizerConfig(mode="pose_graph", icp={"backend": "planar"}, **extra)
     assert isinstance(make_odometry(cfg, ep.camera), PlanarScanOdometry)
     loc = Localizer(cfg, ep.camera, ep.poses[0])
     for k, d in enumerate(ep.depths):
@@ -183,6 +214,47 @@ def test_loop_closure_verification_uses_the_scans(box_episode: Episode) -> None:
     assert ver.icp is not None and ver.icp.iterations == 0  # point-to-line, not icp_se2
 
 
+def test_loop_closure_verification_against_a_submap(box_episode: Episode) -> None:
+    from localization.loop_closure import KeyframeStore, LoopClosureParams
+
+    ep = box_episode
+    odo = PlanarScanOdometry(ep.camera)
+    steps = [odo.step(d, ep.odometry[k - 1] if k else np.zeros(3)) for k, d in enumerate(ep.depths)]
+    i, j = 2, 82
+    store = KeyframeStore(LoopClosureParams(submap=3))
+    for k in (*range(0, 6), j):
+        store.add(k, steps[k].points, steps[k].health.normal_spread, steps[k].scan)
+    truth = se2_between(ep.poses[i], ep.poses[j])
+    guess = truth + np.array([0.06, -0.04, 0.03])
+    near = {m: se2_between(ep.poses[i], ep.poses[m]) for m in (0, 1, 3, 4, 5)}
+    ver = store.verify(i, j, guess, near)
+    assert ver.accepted, ver.reason
+    err = se2_between(truth, ver.measured)
+    assert np.hypot(err[0], err[1]) < 0.01 and abs(err[2]) < 0.005
+    # it registered against the merged submap, not the keyframe alone; keys without a scan
+    # are left out, which leaves the keyframe alone
+    alone = store.verify(i, j, guess)
+    assert not np.array_equal(ver.measured, alone.measured)
+    np.testing.assert_array_equal(store.verify(i, j, guess, {99: near[1]}).measured, alone.measured)
+
+
+def test_merge_scans_places_each_scan_at_its_pose() -> None:
+    cam = CameraModel.from_hfov(64)
+    world = BoxWorld()
+    base, valid = depth_to_base_grid(world.render_depth((0.0, 0.0, 0.0), cam), cam, CloudParams())
+    scan = vertical_scan(base, valid, CloudParams().z_band, PlanarParams())
+    pose = np.array([1.0, -0.5, 0.4])
+    moved = merge_scans([scan], [pose], 1e-4)  # a grid fine enough to keep every point
+    c, s_ = np.cos(0.4), np.sin(0.4)
+    expect = scan.points @ np.array([[c, -s_], [s_, c]]).T + pose[:2]
+    order = np.lexsort(expect.T[::-1])
+    got = np.lexsort(moved.points.T[::-1])
+    np.testing.assert_allclose(moved.points[got], expect[order], atol=1e-9)
+    assert len(merge_scans([], [], 0.03)) == 0
+    both = merge_scans([scan, scan], [np.zeros(3), np.zeros(3)], 0.03)
+    np.testing.assert_allclose(both.weights.sum(), 2 * scan.weights.sum())
+
+
 def test_closure_cloud_is_the_wall_band_at_twice_the_stride() -> None:
     from localization.odometry import depth_to_base_points
 
@@ -192,3 +264,86 @@ def test_closure_cloud_is_the_wall_band_at_twice_the_stride() -> None:
         r = PlanarScanOdometry(cam, CloudParams(stride=stride)).step(d, np.zeros(3))
         ref = depth_to_base_points(d, cam, CloudParams(stride=2 * stride, voxel=0.05))
         np.testing.assert_array_equal(np.sort(r.points, axis=0), np.sort(ref, axis=0))
+
+
+def _walls() -> np.ndarray:
+    """Map points (M, 2) of a room corner with a box: three walls and two box sides."""
+    t = np.linspace(0.0, 1.0, 120)[:, None]
+    segs = [((0.0, 0.0), (4.0, 0.0)), ((0.0, 0.0), (0.0, 3.0)), ((4.0, 0.0), (4.0, 2.0))]
+    segs += [((2.0, 1.5), (2.6, 1.5)), ((2.6, 1.5), (2.6, 2.2))]
+    return np.vstack([np.array(a) + t * (np.array(b) - np.array(a)) for a, b in segs])
+
+
+def _in_base(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return (points - pose[:2]) @ np.array([[c, -s], [s, c]])
+
+
+def test_correlative_search_finds_a_far_offset() -> None:
+    m = _walls()
+    truth = np.array([1.2, 0.9, 0.35])
+    scan = _in_base(m, truth)[::3]
+    center = truth + np.array([0.2, -0.16, -0.27])  # far outside Gauss-Newton's basin
+    best, cost, at_center = correlative_search(scan, m, center, (0.3, 0.4), (0.04, 0.03), 0.1)
+    assert np.hypot(*(best[:2] - truth[:2])) < 0.03 and abs(best[2] - truth[2]) < 0.02
+    assert cost < 0.1 * at_center
+    # the search never leaves its window: a span too small to reach the truth
+    near, _, _ = correlative_search(scan, m, center, (0.08, 0.06), (0.04, 0.03), 0.1)
+    assert np.all(np.abs(near[:2] - center[:2]) <= 0.08 + 1e-9)
+    assert abs(near[2] - center[2]) <= 0.06 + 1e-9
+
+
+def test_correlative_search_without_points_or_map_returns_the_centre() -> None:
+    c = np.array([0.5, -0.2, 0.1])
+    for pts, m in ((np.zeros((0, 2)), _walls()), (_walls(), np.zeros((0, 2)))):
+        best, cost, at_center = correlative_search(pts, m, c, (0.2, 0.2), (0.04, 0.03), 0.1)
+        np.testing.assert_array_equal(best, c)
+        assert cost == pytest.approx(0.01) and at_center == pytest.approx(0.01)
+
+
+def test_correlative_seed_recovers_a_prior_the_heading_search_does_not(
+    box_episode: Episode,
+) -> None:
+    ep = box_episode
+    loose = MotionNoise(prior_xy=0.1, prior_theta=0.12, prior_theta_per_rad=0.2)
+    truth = se2_between(ep.poses[20], ep.poses[21])
+    # a 0.3 m sideways slip and a 0.2 rad turn error (bare command under actuation noise):
+    # the heading search at the prior's translation and Gauss-Newton settle 0.3 m off
+    prior = truth + np.array([0.0, 0.3, 0.2])
+    errs = {}
+    for corr in (False, True):
+        odo = PlanarScanOdometry(ep.camera, params=PlanarParams(correlative=corr), noise=loose)
+        for k in range(21):
+            odo.step(ep.depths[k], se2_between(ep.poses[k - 1], ep.poses[k]) if k else np.zeros(3))
+        r = odo.step(ep.depths[21], prior)
+        e = se2_between(truth, r.delta)
+        errs[corr] = (float(np.hypot(e[0], e[1])), abs(float(e[2])), r.source)
+    assert errs[True][0] < 0.02 and errs[True][1] < 0.01, errs
+    assert errs[True][2] in (SOURCE_ICP, SOURCE_ICP_PARTIAL)
+    assert errs[False][0] > 0.1, errs
+
+
+def test_correlative_and_seed_settings_are_validated() -> None:
+    for bad in (
+        {"correlative_step": (0.0, 0.03)},
+        {"correlative_max_span": (0.4, -0.1)},
+        {"correlative_cap": float("nan")},
+        {"correlative_points": 0},
+        {"seed_tolerance": (-0.01, 0.003)},
+    ):
+        with pytest.raises(LocalizationConfigError):
+            PlanarParams(**bad)
+    with pytest.raises(LocalizationConfigError):
+        LocalizerConfig(planar={"correlative_step": (0.04, 0.0)})
+
+
+def test_kiss_seed_is_not_calibrated_a_second_time() -> None:
+    # the planar backend feeds the seed its already-calibrated prior
+    cfg = LocalizerConfig(
+        icp={"backend": "planar"}, planar={"kiss_seed": True}, calibration={"enabled": True}
+    )
+    odo = make_odometry(cfg, CameraModel.from_hfov(64))
+    assert isinstance(odo, PlanarScanOdometry) and odo.kiss_seed is not None
+    assert odo.calibration is not None and odo.kiss_seed.calibration is None
+    kiss = make_odometry(LocalizerConfig(calibration={"enabled": True}), CameraModel.from_hfov(64))
+    assert isinstance(kiss, KissIcpOdometry) and kiss.calibration is not None
