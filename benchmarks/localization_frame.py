@@ -22,7 +22,7 @@ import numpy as np
 
 from localization import CameraModel, Localizer, LocalizerConfig
 from localization.graph import PoseGraph
-from localization.pipeline import make_odometry
+from localization.pipeline import PLANAR_SETTING, make_odometry
 
 
 def _frames(
@@ -103,11 +103,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         ccfg = default_experiment_config("seed_noisy")
         acfg = default_experiment_config("actuation_only")
     except ImportError:
-        planar = {"correlative": True, "min_fitness": 0.2}
         ccfg = LocalizerConfig(
-            icp={"backend": "planar"}, planar=planar, calibration={"enabled": True}
+            icp={"backend": "planar"}, planar=PLANAR_SETTING, calibration={"enabled": True}
         )
-        acfg = LocalizerConfig(icp={"backend": "planar"}, planar=planar)
+        acfg = LocalizerConfig(icp={"backend": "planar"}, planar=PLANAR_SETTING)
     cloc = Localizer(ccfg, cam, (0.0, 0.0, 0.0))
     t_cfull = _timed(cloc.step, depths, odo)
     a_depths, a_odo, a_cam, a_source = _frames(args.size, n, "actuation_only")

@@ -85,6 +85,13 @@ class LocalizationMode(str, Enum):
 
 
 # ------------------------------------------------------------------------------------ config
+#: The planar backend's accuracy-first setting (``LocalizerConfig(planar=PLANAR_SETTING)``),
+#: used by the localisation experiment and the online pipeline's default: the correlative
+#: search as a second start and the matched-fraction fallback at 0.2 instead of 0.3 (chosen
+#: on seed-0 episodes, docs/results/localization.md).
+PLANAR_SETTING: dict[str, Any] = {"correlative": True, "min_fitness": 0.2}
+
+
 class _Section(BaseModel):
     """A frozen pydantic section whose validation errors are :class:`LocalizationConfigError`."""
 

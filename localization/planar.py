@@ -416,16 +416,19 @@ class PlanarScanOdometry:
                 seeds.append(se2_compose(self._pose, kiss_delta))
             if pp.correlative:
                 seeds.append(self._correlative_seed(scan, prior_pose, prior_cov))
+            est_cost: float | None = None  # of the current est, computed when first needed
             for seed in seeds:
                 if _within(se2_between(est, seed), pp.seed_tolerance):
                     continue  # it would converge to the same minimum
                 alt = self._align(scan, seed, prior_pose, prior_info)
-                if alt[1].any() and (
-                    not info.any()
-                    or self._truncated_cost(alt[0], scan.points)
-                    < self._truncated_cost(est, scan.points)
-                ):
+                if not alt[1].any():
+                    continue
+                alt_cost = self._truncated_cost(alt[0], scan.points)
+                if info.any() and est_cost is None:
+                    est_cost = self._truncated_cost(est, scan.points)
+                if not info.any() or alt_cost < est_cost:  # type: ignore[operator]
                     est, info, frac = alt
+                    est_cost = alt_cost
             correction = se2_between(prior_pose, est)
             if frac < pp.min_fitness or not info.any():
                 fallback = f"scan matched poorly: {frac:.2f} of the points < {pp.min_fitness}"

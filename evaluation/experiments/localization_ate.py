@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from localization import CameraModel, Localizer, LocalizerConfig
 from localization.geometry import se2_between, se2_integrate, wrap_angle
 from localization.odometry import OdometryStep
-from localization.pipeline import make_odometry
+from localization.pipeline import PLANAR_SETTING, make_odometry
 from localization.trajectory import ate
 
 FloatArray = NDArray[np.float64]
@@ -375,16 +375,10 @@ def run_localization_ate(
 PLANAR_DRIFT_SCALE = 2.0
 
 
-#: The planar backend's settings in the experiment (and the online pipeline's default): the
-#: correlative search as a second start, and the matched-fraction fallback at 0.2 instead of
-#: 0.3 — chosen on seed-0 episodes (docs/results/localization.md).
-PLANAR_SETTING: dict[str, Any] = {"correlative": True, "min_fitness": 0.2}
-
-
 def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     """The Localizer settings the experiment uses (chosen on seed-0 episodes, see
     docs/results/localization.md): the planar point-to-line backend with
-    :data:`PLANAR_SETTING` (the correlative search as a second start), with
+    ``localization.pipeline.PLANAR_SETTING`` (the correlative search as a second start), with
     the reported motion's covariance matched to the preset's odometry source.
     ``seed_noisy`` reports the executed motion through a biased pose sensor, so the online
     odometer calibration is on; ``actuation_only`` reports the bare command while LoCoBot

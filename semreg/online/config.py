@@ -165,6 +165,9 @@ class MapConfig(_Section):
 
 
 def _default_localization_options() -> dict[str, dict[str, Any]]:
+    # "planar" is localization.pipeline.PLANAR_SETTING, spelt out so that importing the config
+    # does not import gtsam (the mapper imports localization only when it localises); a test
+    # keeps the two equal
     return {
         "icp": {"backend": "planar"},
         "planar": {"correlative": True, "min_fitness": 0.2},

@@ -18,7 +18,7 @@ from localization.odometry import (
     MotionNoise,
     depth_to_base_grid,
 )
-from localization.pipeline import make_odometry
+from localization.pipeline import PLANAR_SETTING, make_odometry
 from localization.planar import (
     PlanarParams,
     PlanarScanOdometry,
@@ -175,7 +175,7 @@ def test_scan_normals_face_the_sensor_and_are_unit() -> None:
 
 @pytest.mark.parametrize(
     "extra",
-    [{}, {"planar": {"correlative": True, "min_fitness": 0.2}, "loop": {"submap": 3}}],
+    [{}, {"planar": PLANAR_SETTING, "loop": {"submap": 3}}],
     ids=["defaults", "correlative+submap"],
 )
 def test_localizer_pose_graph_with_planar_backend(

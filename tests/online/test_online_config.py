@@ -10,6 +10,7 @@ from semreg.errors import ConfigError
 from semreg.online.config import (
     EgoMapperKind,
     FusionKind,
+    LocalizationConfig,
     LocalizationMode,
     OnlineConfig,
     load_config,
@@ -63,3 +64,14 @@ def test_enum_resolve_and_bad_json(tmp_path: Path) -> None:
         load_config(tmp_path / "missing.json")
     with pytest.raises(ConfigError, match="section"):
         OnlineConfig().updated(nope={"a": 1})
+
+
+def test_default_localization_is_the_planar_setting_of_localization() -> None:
+    # semreg spells the setting out so that importing the config does not import gtsam
+    from localization import LocalizerConfig
+    from localization.pipeline import PLANAR_SETTING
+
+    opts = LocalizationConfig().options
+    assert opts["planar"] == PLANAR_SETTING
+    cfg = LocalizerConfig(**opts)
+    assert cfg.icp.backend == "planar" and cfg.planar.correlative
