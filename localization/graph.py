@@ -420,13 +420,19 @@ class PoseGraph:
         return g, idx
 
     def verify_loop_closures(
-        self, min_weight: float = 0.5, inlier_chi2: float = 11.34
+        self, min_weight: float = 0.5, inlier_chi2: float = CHI2_3DOF_99
     ) -> GncReport:
         """Batch re-solve with ``GncLMOptimizer`` (TLS) from the odometry chain, prior +
         odometry as known inliers;
         a closure is an inlier while its cost ``0.5 r^T Σ^-1 r`` stays below
-        ``0.5 · inlier_chi2``; closures whose final GNC weight is below ``min_weight`` are
-        removed from iSAM2."""
+        ``0.5 · inlier_chi2`` (default χ²(3) at 99 %, for closure covariances that match
+        their errors; :class:`~localization.pipeline.Localizer`, whose closure covariance is
+        deliberately wide, uses 95 %); closures whose final GNC weight is below
+        ``min_weight`` are removed from iSAM2."""
+        if not (math.isfinite(inlier_chi2) and inlier_chi2 > 0 and 0 <= min_weight <= 1):
+            raise LocalizationConfigError(
+                f"need inlier_chi2 > 0 and 0 <= min_weight <= 1, got {inlier_chi2}, {min_weight}"
+            )
         active = [c for c, rec in enumerate(self.loop_closures) if rec.active]
         if not active:
             return GncReport([], [], {})

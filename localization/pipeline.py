@@ -25,9 +25,10 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from localization.calibration import CalibrationParams
+from localization.consistency import CHI2_3DOF_95
 from localization.errors import DepthError, GraphError, LocalizationConfigError, PoseError
 from localization.filter import UkfFilter
 from localization.geometry import (
@@ -256,7 +257,10 @@ class LoopConfig(_Section):
     sigma_theta: float = LoopClosureParams.sigma_theta
     submap: int = LoopClosureParams.submap
     gnc: bool = True
-    gnc_inlier_chi2: float = 11.34
+    # χ²(3) at 95 %, not the graph's 99 %: the closure covariance (sigma_xy, sigma_theta) is
+    # far wider than verified closures' errors, and at 99 % a false closure survived a
+    # 30 %-outlier run (docs/localization.md)
+    gnc_inlier_chi2: float = Field(default=CHI2_3DOF_95, gt=0)
     gnc_every: int = 30
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from localization.consistency import (
+    CHI2_3DOF_95,
     CHI2_3DOF_99,
     chain_poses,
     max_consistent_set,
@@ -176,3 +177,45 @@ def test_bad_consistency_input_raises() -> None:
         PoseGraph(min_drift_ratio=-1.0)
     with pytest.raises(LocalizationConfigError):
         PoseGraph(pcm_chi2=0.0)
+
+
+def _two_closure_graph(offset: float) -> tuple[PoseGraph, int, int]:
+    """Two laps of drifting odometry, one true closure and one whose heading is ``offset``
+    rad wrong (gating and PCM off, so only the batch GNC decides)."""
+    truth = _square_loop(laps=2)
+    d = se2_between(truth[:-1], truth[1:])
+    noisy = d + np.random.default_rng(0).normal(0, ODO_SIG, d.shape)
+    g = PoseGraph(truth[0], min_drift_ratio=0.0, pcm_chi2=None)
+    for dk in noisy:
+        g.add_odometry(dk, ODO_COV)
+    t = g.add_loop_closure(0, 88, se2_between(truth[0], truth[88]), LC_COV, gate=False)
+    z = se2_between(truth[20], truth[64]) + np.array([0.0, 0.0, offset])
+    f = g.add_loop_closure(20, 64, z, LC_COV, gate=False)
+    assert t.closure_id is not None and f.closure_id is not None
+    return g, t.closure_id, f.closure_id
+
+
+def test_gnc_threshold_at_95_percent_removes_what_99_percent_keeps() -> None:
+    """A closure 0.14 rad wrong that the drifting chain can half absorb: GNC keeps it with
+    the inlier threshold at χ²(3, 99 %) and removes it at 95 % (the Localizer's default);
+    the true closure stays in both."""
+    g99, true99, false99 = _two_closure_graph(0.14)
+    rep99 = g99.verify_loop_closures(inlier_chi2=CHI2_3DOF_99)
+    assert {true99, false99} <= set(rep99.kept)
+    g95, true95, false95 = _two_closure_graph(0.14)
+    rep95 = g95.verify_loop_closures(inlier_chi2=CHI2_3DOF_95)
+    assert true95 in rep95.kept and false95 in rep95.removed
+    assert not g95.loop_closures[false95].active
+    # a closure within the threshold's reach of the chain's drift stays at 95 % too
+    g_ok, _, small = _two_closure_graph(0.05)
+    assert small in g_ok.verify_loop_closures(inlier_chi2=CHI2_3DOF_95).kept
+
+
+@pytest.mark.parametrize(("chi2", "weight"), [(0.0, 0.5), (-1.0, 0.5), (np.inf, 0.5), (7.8, 2.0)])
+def test_gnc_rejects_bad_thresholds_before_touching_the_graph(chi2: float, weight: float) -> None:
+    g, _, _ = _two_closure_graph(0.14)
+    est = g.estimate()
+    with pytest.raises(LocalizationConfigError):
+        g.verify_loop_closures(min_weight=weight, inlier_chi2=chi2)
+    assert all(c.active for c in g.loop_closures)
+    np.testing.assert_allclose(g.estimate(), est)

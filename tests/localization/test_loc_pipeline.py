@@ -128,6 +128,8 @@ def test_config_errors() -> None:
     with pytest.raises(LocalizationConfigError):
         LocalizerConfig(unknown=1)
     with pytest.raises(LocalizationConfigError):
+        LocalizerConfig(loop={"gnc_inlier_chi2": 0.0})
+    with pytest.raises(LocalizationConfigError):
         Localizer(LocalizerConfig(), None)
     assert LocalizationMode.resolve("Pose_Graph") is LocalizationMode.POSE_GRAPH
     loc = Localizer(LocalizerConfig(mode="odometry"), cam)
@@ -160,3 +162,27 @@ def test_missing_depth_keeps_the_icp_prior_in_step(box_episode: Episode) -> None
         loc.step(None if k in (0, 5, 6) else ep.depths[k], u)
     err = ate(loc.trajectory(), ep.poses[:n]).rmse
     assert err < 0.1
+
+
+def test_localizer_gnc_uses_the_configured_threshold(
+    monkeypatch: pytest.MonkeyPatch, box_episode: Episode
+) -> None:
+    """The Localizer's batch check runs at its config's χ² (default 95 %, not the graph
+    method's 99 %)."""
+    from localization.consistency import CHI2_3DOF_95
+    from localization.graph import GncReport, PoseGraph
+
+    seen: list[float] = []
+    original = PoseGraph.verify_loop_closures
+
+    def spy(self: PoseGraph, min_weight: float = 0.5, inlier_chi2: float = 0.0) -> GncReport:
+        seen.append(inlier_chi2)
+        return original(self, min_weight, inlier_chi2)
+
+    monkeypatch.setattr(PoseGraph, "verify_loop_closures", spy)
+    assert LocalizerConfig().loop.gnc_inlier_chi2 == CHI2_3DOF_95
+    for chi2 in (CHI2_3DOF_95, 5.0):
+        loc, _ = _run("pose_graph", box_episode, loop={"gnc_inlier_chi2": chi2})
+        seen.clear()
+        loc.verify_loop_closures()
+        assert seen == [chi2]
