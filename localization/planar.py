@@ -424,9 +424,9 @@ class PlanarScanOdometry:
                 if not alt[1].any():
                     continue
                 alt_cost = self._truncated_cost(alt[0], scan.points)
-                if info.any() and est_cost is None:
-                    est_cost = self._truncated_cost(est, scan.points)
-                if not info.any() or alt_cost < est_cost:  # type: ignore[operator]
+                if est_cost is None:  # an estimate without information loses to any other
+                    est_cost = self._truncated_cost(est, scan.points) if info.any() else math.inf
+                if alt_cost < est_cost:
                     est, info, frac = alt
                     est_cost = alt_cost
             correction = se2_between(prior_pose, est)
