@@ -16,6 +16,17 @@ sized to that drift: a kernel narrower than the drift silently down-weights true
 ``GncLMOptimizer`` (truncated least squares), the prior and odometry factors marked as known
 inliers, and removes the closures it rejects from iSAM2.
 
+Online gating is greedy: a false closure that arrives while no closure constrains the stretch
+it spans passes the gate (the drift there is large), bends the estimate, and the true
+closures that arrive later then fail the gate against the bent estimate. So a closure the χ²
+gate or the online consistency check turns away is *parked* (at most ``max_parked``, the
+oldest leave first) rather than dropped, and the batch check's consistency step chooses among
+the active *and* the parked closures: active ones outside the largest consistent set are
+removed, parked ones inside it re-admitted — but only a parked closure that another closure
+confirms through a short cycle (at most ``parked_cycle_steps`` odometry steps), because across
+a long stretch almost any pair is "consistent" and a few uncorroborated false closures would
+outvote the two or three true ones of a sparse graph (measured, docs/localization.md).
+
 After any update that added or removed a loop closure, the estimate of every pose is
 compared with the previous one; if some past pose moved by more than ``correction_threshold``
 metres a :class:`PoseCorrection` is returned so the map layer can re-fuse keyframes.
@@ -38,7 +49,7 @@ from localization.consistency import (
     pairwise_consistency,
 )
 from localization.errors import GraphError, LocalizationConfigError
-from localization.geometry import as_covariance, as_pose
+from localization.geometry import as_covariance, as_pose, se2_between
 
 logger = logging.getLogger(__name__)
 
@@ -65,7 +76,10 @@ class LoopClosureDecision:
     """Outcome of :meth:`PoseGraph.add_loop_closure`: ``accepted``, why, the gate's squared
     Mahalanobis distance, the Huber threshold used (whitened units), the closure's id (its
     position in :attr:`PoseGraph.loop_closures`; None when rejected), and the correction event
-    the update caused (if any)."""
+    the update caused (if any). A closure the χ² gate or the online consistency check turned
+    away is *parked* when the graph reconsiders closures (``max_parked`` > 0): ``accepted``
+    is False, but it has an id (its record has ``parked`` True) and the batch check may
+    re-admit it."""
 
     accepted: bool
     reason: str
@@ -77,7 +91,9 @@ class LoopClosureDecision:
 
 @dataclass
 class LoopClosureRecord:
-    """A loop closure kept by the graph (``active`` False once GNC or the user removed it)."""
+    """A loop closure kept by the graph: ``active`` while its factor is in iSAM2 (False once
+    GNC, the consistency check or the user removed it); ``parked`` while it waits, turned
+    away by an online gate, for the batch check to reconsider it (``isam_index`` -1)."""
 
     i: int
     j: int
@@ -86,6 +102,7 @@ class LoopClosureRecord:
     kernel_k: float
     isam_index: int
     active: bool = True
+    parked: bool = False
 
 
 @dataclass
@@ -100,13 +117,15 @@ class _Edge:
 class GncReport:
     """Batch check: closure ids kept and removed (``removed`` includes ``inconsistent``, the
     ones the pairwise-consistency check dropped before GNC), GNC weights per closure GNC
-    saw."""
+    saw; ``readmitted``: parked closures the consistency check put back (they are in
+    ``kept`` unless GNC then removed them)."""
 
     kept: list[int]
     removed: list[int]
     weights: dict[int, float] = field(default_factory=dict)
     correction: PoseCorrection | None = None
     inconsistent: list[int] = field(default_factory=list)
+    readmitted: list[int] = field(default_factory=list)
 
 
 def _pose2(p: FloatArray) -> gtsam.Pose2:
@@ -142,6 +161,10 @@ class PoseGraph:
             inconsistent with more than this fraction of the active closures (checked once at
             least 3 are active); the batch check (:meth:`verify_loop_closures`) keeps only
             the largest consistent set.
+        max_parked: closures turned away by the gate / online check kept for the batch check
+            (0: none; see the module docstring).
+        parked_cycle_steps: a parked closure is re-admitted only when a closure consistent
+            with it forms a cycle of at most this many odometry steps with it.
     """
 
     def __init__(
@@ -159,6 +182,8 @@ class PoseGraph:
         min_drift_ratio: float = 4.0,
         pcm_chi2: float | None = CHI2_3DOF_99,
         pcm_online_fraction: float = 0.5,
+        max_parked: int = 100,
+        parked_cycle_steps: int = 60,
     ) -> None:
         p0 = as_pose(initial_pose, "initial_pose").reshape(3)
         if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:
@@ -182,6 +207,11 @@ class PoseGraph:
             raise LocalizationConfigError(
                 f"pcm_online_fraction must be in (0, 1], got {pcm_online_fraction}"
             )
+        for name, v in (("max_parked", max_parked), ("parked_cycle_steps", parked_cycle_steps)):
+            if not isinstance(v, int) or v < 0:
+                raise LocalizationConfigError(f"{name} must be an int >= 0, got {v}")
+        self.max_parked = max_parked
+        self.parked_cycle_steps = parked_cycle_steps
         self.min_drift_ratio = min_drift_ratio
         self.pcm_chi2 = pcm_chi2
         self.pcm_online_fraction = pcm_online_fraction
@@ -212,6 +242,17 @@ class PoseGraph:
         self._last_drift_ratio = 0.0
 
     # ------------------------------------------------------------------------------ queries
+    def chain_poses(self) -> FloatArray:
+        """Every pose (N, 3) along the odometry chain alone (no loop closure)."""
+        return np.array(self._chain)
+
+    def chain_between(self, i: int, j: int) -> FloatArray:
+        """Pose j in pose i's frame (3,) along the odometry chain alone — what the relative
+        pose is without any loop closure (so without a false one)."""
+        self._check_key(i, "i")
+        self._check_key(j, "j")
+        return se2_between(self._chain[int(i)], self._chain[int(j)])
+
     @property
     def n_poses(self) -> int:
         """Number of poses (keys 0 .. n_poses - 1)."""
@@ -348,9 +389,7 @@ class PoseGraph:
         z = as_pose(measured, "measured").reshape(3)
         cov = as_covariance(covariance, "loop-closure covariance")
         if gate and self.gate_chi2 is not None and d2 > self.gate_chi2:
-            return LoopClosureDecision(
-                False, f"χ² gate: {d2:.1f} > {self.gate_chi2:.1f}", d2, k, None
-            )
+            return self._park(i, j, z, cov, k, d2, f"χ² gate: {d2:.1f} > {self.gate_chi2:.1f}")
         if gate and ratio < self.min_drift_ratio:
             return LoopClosureDecision(
                 False,
@@ -362,12 +401,8 @@ class PoseGraph:
         if gate and self.pcm_chi2 is not None:
             bad, n_act = self.consistency_with_active(i, j, z, cov)
             if n_act >= 3 and bad > self.pcm_online_fraction * n_act:
-                return LoopClosureDecision(
-                    False,
-                    f"pairwise inconsistent with {bad} of {n_act} active closures",
-                    d2,
-                    k,
-                    None,
+                return self._park(
+                    i, j, z, cov, k, d2, f"pairwise inconsistent with {bad} of {n_act} active"
                 )
         noise = gtsam.noiseModel.Robust.Create(
             gtsam.noiseModel.mEstimator.Huber.Create(k), _gaussian(cov)
@@ -382,6 +417,44 @@ class PoseGraph:
         self.loop_closures.append(LoopClosureRecord(i, j, z, cov, k, idx))
         correction = self._correction(before, f"loop closure {i}-{j}")
         return LoopClosureDecision(True, "accepted", d2, k, len(self.loop_closures) - 1, correction)
+
+    def _park(
+        self,
+        i: int,
+        j: int,
+        z: FloatArray,
+        cov: FloatArray,
+        k: float,
+        d2: float,
+        reason: str,
+    ) -> LoopClosureDecision:
+        # Online gates are greedy: a false closure accepted early bends the estimate, and the
+        # true closures that arrive later then fail the χ² gate against it. Keeping them lets
+        # the batch consistency check choose between the two groups (docs/localization.md).
+        if self.max_parked == 0 or self.pcm_chi2 is None:
+            return LoopClosureDecision(False, reason, d2, k, None)
+        parked = [c for c, rec in enumerate(self.loop_closures) if rec.parked]
+        for c in parked[: max(0, len(parked) - self.max_parked + 1)]:
+            self.loop_closures[c].parked = False  # the oldest leave the pool
+        self.loop_closures.append(
+            LoopClosureRecord(int(i), int(j), z, cov, k, -1, active=False, parked=True)
+        )
+        return LoopClosureDecision(False, f"parked: {reason}", d2, k, len(self.loop_closures) - 1)
+
+    def _readmit(self, closure_ids: list[int]) -> None:
+        graph = gtsam.NonlinearFactorGraph()
+        for c in closure_ids:
+            rec = self.loop_closures[c]
+            noise = gtsam.noiseModel.Robust.Create(
+                gtsam.noiseModel.mEstimator.Huber.Create(rec.kernel_k), _gaussian(rec.covariance)
+            )
+            graph.add(gtsam.BetweenFactorPose2(rec.i, rec.j, _pose2(rec.measured), noise))
+        result = self._isam.update(graph, gtsam.Values())
+        for c, idx in zip(closure_ids, result.getNewFactorsIndices(), strict=True):
+            rec = self.loop_closures[c]
+            rec.isam_index, rec.active, rec.parked = int(idx), True, False
+        for _ in range(self.extra_updates):
+            self._isam.update()
 
     def remove_loop_closures(self, closure_ids: list[int]) -> PoseCorrection | None:
         """Remove active loop closures by id from iSAM2; :class:`GraphError` for unknown ids."""
@@ -434,18 +507,43 @@ class PoseGraph:
                 f"need inlier_chi2 > 0 and 0 <= min_weight <= 1, got {inlier_chi2}, {min_weight}"
             )
         active = [c for c, rec in enumerate(self.loop_closures) if rec.active]
-        if not active:
+        parked = [c for c, rec in enumerate(self.loop_closures) if rec.parked]
+        if not active and not parked:
             return GncReport([], [], {})
         inconsistent: list[int] = []
+        readmitted: list[int] = []
         pcm_correction: PoseCorrection | None = None
-        if self.pcm_chi2 is not None and len(active) >= 2:
-            d2 = self._pairwise([self.loop_closures[c] for c in active])
-            keep = set(max_consistent_set(d2 <= self.pcm_chi2))
-            inconsistent = [c for n, c in enumerate(active) if n not in keep]
+        if self.pcm_chi2 is not None and len(active) + len(parked) >= 2:
+            pool = active + parked
+            recs = [self.loop_closures[c] for c in pool]
+            ok = self._pairwise(recs) <= self.pcm_chi2
+            # A parked closure was turned away once; it comes back only when another closure
+            # confirms it through a short cycle. Across a long odometry stretch almost any
+            # pair is "consistent", and uncorroborated false closures would outvote the true
+            # closures of a sparse graph (docs/localization.md).
+            lo = np.array([min(r.i, r.j) for r in recs])
+            hi = np.array([max(r.i, r.j) for r in recs])
+            common = np.clip(
+                np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0, None
+            )
+            short = (hi - lo)[:, None] + (hi - lo)[None] - 2 * common <= self.parked_cycle_steps
+            np.fill_diagonal(short, False)
+            is_parked = np.arange(len(pool)) >= len(active)
+            use = ~is_parked | (ok & short).any(axis=1)
+            sel = np.flatnonzero(use)
+            keep = {pool[sel[n]] for n in max_consistent_set(ok[np.ix_(sel, sel)])}
+            inconsistent = [c for c in active if c not in keep]
+            readmitted = [c for c in parked if c in keep]
+            before = self._estimate.copy()
             if inconsistent:
                 logger.info("pairwise consistency removed loop closures %s", inconsistent)
-                pcm_correction = self.remove_loop_closures(inconsistent)
-                active = [c for c in active if c not in set(inconsistent)]
+                self.remove_loop_closures(inconsistent)
+            if readmitted:
+                logger.info("pairwise consistency re-admitted parked closures %s", readmitted)
+                self._readmit(readmitted)
+            if inconsistent or readmitted:
+                pcm_correction = self._correction(before, "pairwise consistency check")
+            active = [c for c in active if c in keep] + readmitted
         if not active:
             return GncReport([], inconsistent, {}, pcm_correction, inconsistent)
         graph, idx = self.batch_graph(robust=False)
@@ -472,7 +570,9 @@ class PoseGraph:
             logger.info("GNC removed loop closures %s", removed)
         if correction is None:
             correction = pcm_correction
-        return GncReport(kept, inconsistent + removed, weights, correction, inconsistent)
+        return GncReport(
+            kept, inconsistent + removed, weights, correction, inconsistent, readmitted
+        )
 
     # ------------------------------------------------------------------------------ helpers
     @staticmethod

@@ -39,6 +39,7 @@ from localization.geometry import (
     se2_between,
     se2_compose,
     se2_rotation_jacobian,
+    wrap_angle,
 )
 from localization.graph import GncReport, LoopClosureDecision, PoseCorrection, PoseGraph
 from localization.loop_closure import KeyframeStore, LoopClosureParams, find_candidates
@@ -219,7 +220,8 @@ class NoiseConfig(_Section):
 
 
 class GraphConfig(_Section):
-    """iSAM2 and loop-closure gating (see :class:`localization.graph.PoseGraph`)."""
+    """iSAM2 and loop-closure gating (see :class:`localization.graph.PoseGraph`; ``max_parked``
+    0 turns the parked pool off)."""
 
     prior_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
     relinearize_threshold: float = 0.01
@@ -233,11 +235,17 @@ class GraphConfig(_Section):
     min_drift_ratio: float = 4.0
     pcm_chi2: float | None = 11.345
     pcm_online_fraction: float = 0.5
+    max_parked: int = 100
+    parked_cycle_steps: int = 60
     report_covariance: bool = True
 
 
 class LoopConfig(_Section):
-    """Loop closures: search/verification (see :class:`LoopClosureParams`) and GNC check."""
+    """Loop closures: search/verification (see :class:`LoopClosureParams`) and GNC check.
+    ``chain_guess``: also look for candidates around the odometry chain alone (no closure)
+    and register from the chain's relative pose, where it differs from the estimate's by
+    more than :data:`CHAIN_GUESS_TOLERANCE` (a closure the gate then turns away waits in the
+    graph's parked pool, ``GraphConfig.max_parked``)."""
 
     enabled: bool = True
     # Defaults come from the component so the two cannot drift apart.
@@ -257,6 +265,7 @@ class LoopConfig(_Section):
     sigma_theta: float = LoopClosureParams.sigma_theta
     submap: int = LoopClosureParams.submap
     gnc: bool = True
+    chain_guess: bool = True
     # χ²(3) at 95 %, not the graph's 99 %: the closure covariance (sigma_xy, sigma_theta) is
     # far wider than verified closures' errors, and at 99 % a false closure survived a
     # 30 %-outlier run (docs/localization.md)
@@ -389,12 +398,22 @@ def make_graph(config: LocalizerConfig, initial_pose: ArrayLike) -> PoseGraph:
 def make_loop_params(config: LocalizerConfig) -> LoopClosureParams:
     """Loop-closure search/verification parameters from the config."""
     d = config.loop.model_dump()
-    for k in ("enabled", "gnc", "gnc_inlier_chi2", "gnc_every"):
+    for k in ("enabled", "gnc", "gnc_inlier_chi2", "gnc_every", "chain_guess"):
         d.pop(k)
     return LoopClosureParams(**d)
 
 
 # ------------------------------------------------------------------------------------- front
+#: (m, rad): an odometry-chain guess this far from the estimate's is worth its own attempt.
+CHAIN_GUESS_TOLERANCE = (0.2, 0.1)
+
+
+def _differs(a: FloatArray, b: FloatArray) -> bool:
+    d = se2_between(a, b)
+    tx, tth = CHAIN_GUESS_TOLERANCE
+    return math.hypot(float(d[0]), float(d[1])) > tx or abs(float(wrap_angle(d[2]))) > tth
+
+
 class Localizer:
     """Online localisation front end (see the module docstring).
 
@@ -631,8 +650,19 @@ class Localizer:
         accepted = False
         before = est.copy()
         w = self._loop_params.submap
-        for j in find_candidates(est, k, self._loop_params, eligible):
-            guess = se2_between(est[j], est[k])
+        lp = self._loop_params
+        cands = [(j, se2_between(est[j], est[k])) for j in find_candidates(est, k, lp, eligible)]
+        if self.config.loop.chain_guess:
+            # a false closure can bend the estimate until the revisit's true closures are
+            # neither candidates nor registered from its guess; the odometry chain is
+            # independent of every closure (docs/localization.md, house 3009)
+            chain = self._graph.chain_poses()
+            seen = {j for j, _ in cands}
+            for j in find_candidates(chain, k, lp, eligible):
+                g2 = se2_between(chain[j], chain[k])
+                if j not in seen and _differs(se2_between(est[j], est[k]), g2):
+                    cands.append((j, g2))
+        for j, guess in cands:
             # the submap's neighbours all lie before the gap, so none shares the query's drift
             near = {
                 m: se2_between(est[j], est[m])
@@ -640,12 +670,20 @@ class Localizer:
                 if m != j and self._keyframes.has_scan(m)
             }
             ver = self._keyframes.verify(j, k, guess, near or None)
+            if not ver.accepted and self.config.loop.chain_guess:
+                alt = self._graph.chain_between(j, k)
+                if _differs(guess, alt):
+                    ver2 = self._keyframes.verify(j, k, alt, near or None)
+                    if ver2.accepted:
+                        ver = ver2
             if not ver.accepted:
                 events.append(LoopClosureEvent(j, k, False, ver.reason, None))
                 continue
             dec = self._graph.add_loop_closure(j, k, ver.measured, self._loop_params.covariance())
             events.append(LoopClosureEvent(j, k, True, ver.reason, dec))
             accepted |= dec.accepted
+            # a parked closure contradicts the current estimate: worth a batch check too
+            self._pending_gnc |= dec.closure_id is not None
         self._pending_gnc |= accepted
         if (
             self._pending_gnc
@@ -688,6 +726,8 @@ class Localizer:
         gnc = self.config.loop.gnc if run_gnc is None else run_gnc
         if dec.accepted and gnc:
             self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
+        elif dec.closure_id is not None:
+            self._pending_gnc = True  # parked: the next scheduled batch check reconsiders it
         return dec, self._correction_since(before, f"external loop closure {i}-{j}")
 
     def verify_loop_closures(self) -> GncReport:

@@ -209,7 +209,7 @@ def run_episode(
                 assert loc.graph is not None
                 j, z = _false_closure(rng, loc.graph.estimate(), gt, k, min_gap)
                 dec, _ = loc.add_loop_closure(j, k, z, lc_cov)
-                if dec.accepted and dec.closure_id is not None:
+                if dec.closure_id is not None:  # accepted, or parked (may be re-admitted)
                     false_ids.append(dec.closure_id)
         assert loc.graph is not None
         loc.verify_loop_closures()

@@ -219,3 +219,78 @@ def test_gnc_rejects_bad_thresholds_before_touching_the_graph(chi2: float, weigh
         g.verify_loop_closures(min_weight=weight, inlier_chi2=chi2)
     assert all(c.active for c in g.loop_closures)
     np.testing.assert_allclose(g.estimate(), est)
+
+
+def _bent_graph(max_parked: int) -> tuple[PoseGraph, int, list, np.ndarray]:
+    """Drifting odometry over three laps; a false closure forced in first (as a greedy
+    online gate would let one through while no closure constrains the drift), then true
+    closures proposed through the gates."""
+    truth = _square_loop()
+    g = _graph(truth, 6)
+    g.max_parked = max_parked
+    z_false = se2_between(truth[30], truth[118]) + np.array([0.6, -0.5, 0.4])
+    false_id = g.add_loop_closure(30, 118, z_false, LC_COV, gate=False).closure_id
+    assert false_id is not None
+    decisions = []
+    for a, b in ((0, 88), (10, 98), (20, 108), (44, 132), (2, 90), (66, 110)):
+        decisions.append(g.add_loop_closure(a, b, se2_between(truth[a], truth[b]), LC_COV))
+    return g, false_id, decisions, truth
+
+
+def test_closures_the_online_gate_turns_away_are_parked_and_can_win_the_batch_check() -> None:
+    g, false_id, decisions, truth = _bent_graph(max_parked=100)
+    parked = [d.closure_id for d in decisions if not d.accepted and d.closure_id is not None]
+    assert len(parked) >= 3, [d.reason for d in decisions]
+    for cid in parked:
+        rec = g.loop_closures[cid]
+        assert rec.parked and not rec.active and rec.isam_index == -1
+    before = np.linalg.norm(g.estimate()[:, :2] - truth[:, :2], axis=1).max()
+    report = g.verify_loop_closures()
+    assert false_id in report.inconsistent and not g.loop_closures[false_id].active
+    assert set(parked) <= set(report.readmitted) and set(parked) <= set(report.kept)
+    assert all(g.loop_closures[c].active and not g.loop_closures[c].parked for c in parked)
+    after = np.linalg.norm(g.estimate()[:, :2] - truth[:, :2], axis=1).max()
+    assert after < 0.5 * before, (before, after)
+    # without the pool the same closures are simply rejected: the batch check can only
+    # choose among what got in, and the estimate stays worse
+    g0, _, dec0, _ = _bent_graph(max_parked=0)
+    assert all(d.closure_id is None for d in dec0 if not d.accepted)
+    g0.verify_loop_closures()
+    assert sum(r.active for r in g0.loop_closures) < sum(r.active for r in g.loop_closures)
+    after0 = np.linalg.norm(g0.estimate()[:, :2] - truth[:, :2], axis=1).max()
+    assert after < after0, (after, after0)
+    # and the pool's result is the graph with only the true closures
+    clean = _graph(truth, 6)
+    for rec in g.loop_closures:
+        if rec.active:
+            clean.add_loop_closure(rec.i, rec.j, rec.measured, rec.covariance, gate=False)
+    err_clean = np.linalg.norm(clean.estimate()[:, :2] - truth[:, :2], axis=1).max()
+    assert after <= 1.05 * err_clean + 1e-3, (after, err_clean)
+
+
+def test_parked_pool_keeps_the_newest_and_rejects_bad_sizes() -> None:
+    g, _, decisions, _ = _bent_graph(max_parked=2)
+    parked_ids = [d.closure_id for d in decisions if not d.accepted and d.closure_id is not None]
+    still = [c for c, rec in enumerate(g.loop_closures) if rec.parked]
+    assert len(parked_ids) >= 3 and still == parked_ids[-2:]
+    for bad in (-1, 1.5):
+        with pytest.raises(LocalizationConfigError):
+            PoseGraph(max_parked=bad)  # type: ignore[arg-type]
+        with pytest.raises(LocalizationConfigError):
+            PoseGraph(parked_cycle_steps=bad)  # type: ignore[arg-type]
+
+
+def test_a_parked_closure_nothing_confirms_stays_out() -> None:
+    """A false closure turned away by the gate, and one true closure far from it in time:
+    their cycle spans a long odometry stretch, so it cannot vouch for the false one, and the
+    batch check must not bring it back (it would only give GNC a second wrong choice)."""
+    truth = _square_loop()
+    g = _graph(truth, 7)
+    z_false = se2_between(truth[10], truth[40]) + np.array([0.5, 0.4, 0.3])
+    dec = g.add_loop_closure(10, 40, z_false, LC_COV)
+    assert not dec.accepted and dec.closure_id is not None and "parked" in dec.reason
+    true_id = g.add_loop_closure(88, 132, se2_between(truth[88], truth[132]), LC_COV).closure_id
+    assert true_id is not None and g.loop_closures[true_id].active
+    report = g.verify_loop_closures()
+    assert report.readmitted == [] and true_id in report.kept
+    assert g.loop_closures[dec.closure_id].parked and not g.loop_closures[dec.closure_id].active

@@ -82,3 +82,57 @@ def test_before_settings_switch_the_new_checks_off() -> None:
         configs={"seed_noisy": old},
     )
     assert res.settings["config"]["seed_noisy"]["graph"]["pcm_chi2"] is None
+
+
+@pytest.mark.slow
+def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
+    """Held-out house 3009 (``actuation_only``): a false closure 128 → 430 arrives before any
+    closure spans that stretch, so the gates let it in, and it bends the estimate until the
+    true closures of the revisit are no longer found from it. Candidates and guesses from
+    the odometry chain find them again; the gate turns them away against the bent estimate,
+    they wait in the parked pool, and the batch check prefers them to the false one."""
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments.localization_ate import (
+        _with_mode,
+        default_experiment_config,
+        make_odometry,
+        record_episode,
+    )
+    from localization import Localizer, LocalizerConfig
+    from localization.geometry import se2_between
+    from localization.trajectory import ate
+
+    rec = record_episode("actuation_only", 3009, 500, 128)
+    base = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    odo = make_odometry(base, rec.camera)
+    steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(501)]
+    gt = rec.poses
+    # the 30 % run's draw in that episode (run_episode, seed 3, episode 9): 0.93 m / 0.65 rad
+    # from the true relative pose
+    z_false = np.array([0.3838814346310239, -0.024557041177947516, -0.5401657232552484])
+    err = se2_between(se2_between(gt[128], gt[430]), z_false)
+    assert np.hypot(err[0], err[1]) > 0.9 and abs(err[2]) > 0.6
+    cov = np.diag([base.loop.sigma_xy**2, base.loop.sigma_xy**2, base.loop.sigma_theta**2])
+
+    def run(config: LocalizerConfig, inject: bool) -> tuple[float, bool | None]:
+        loc = Localizer(config, rec.camera, gt[0])
+        fid = None
+        for k in range(501):
+            loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
+            if inject and k == 430:
+                dec, _ = loc.add_loop_closure(128, 430, z_false, cov)
+                assert dec.accepted  # the gates cannot tell it from a true closure here
+                fid = dec.closure_id
+        loc.verify_loop_closures()
+        assert loc.graph is not None
+        kept = None if fid is None else loc.graph.loop_closures[fid].active
+        return ate(loc.trajectory(), gt).rmse, kept
+
+    clean, _ = run(base, inject=False)
+    with_false, kept = run(base, inject=True)
+    assert not kept and with_false <= 1.2 * clean, (clean, with_false)
+    d = base.model_dump()
+    d["graph"]["max_parked"] = 0
+    d["loop"]["chain_guess"] = False
+    old, old_kept = run(LocalizerConfig(**d), inject=True)
+    assert old_kept and old > 3 * clean, (clean, old)

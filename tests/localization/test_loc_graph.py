@@ -68,8 +68,14 @@ def test_gate_rejects_false_closure_and_keeps_state() -> None:
     n_lc = len(g.loop_closures)
     dec = g.add_loop_closure(5, 60, (0.0, 0.0, 0.0), LC_COV)  # the two poses are ~2 m apart
     assert not dec.accepted and "gate" in dec.reason
-    assert len(g.loop_closures) == n_lc
+    # the graph is unchanged; the closure only waits, parked, for the batch check
+    assert len(g.loop_closures) == n_lc + 1 and dec.closure_id == n_lc
+    rec = g.loop_closures[n_lc]
+    assert rec.parked and not rec.active and rec.isam_index == -1
     np.testing.assert_allclose(g.estimate(), est)
+    g.max_parked = 0
+    dec0 = g.add_loop_closure(5, 60, (0.0, 0.0, 0.0), LC_COV)
+    assert not dec0.accepted and dec0.closure_id is None and len(g.loop_closures) == n_lc + 1
 
 
 def test_gnc_removes_a_forced_false_closure() -> None:

@@ -131,6 +131,9 @@ def test_config_errors() -> None:
         LocalizerConfig(loop={"gnc_inlier_chi2": 0.0})
     with pytest.raises(LocalizationConfigError):
         Localizer(LocalizerConfig(), None)
+    for bad in ({"max_parked": -1}, {"parked_cycle_steps": -5}):
+        with pytest.raises(LocalizationConfigError):
+            Localizer(LocalizerConfig(mode="pose_graph", graph=bad), cam)
     assert LocalizationMode.resolve("Pose_Graph") is LocalizationMode.POSE_GRAPH
     loc = Localizer(LocalizerConfig(mode="odometry"), cam)
     with pytest.raises(GraphError):
