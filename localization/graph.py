@@ -49,7 +49,7 @@ from localization.consistency import (
     pairwise_consistency,
 )
 from localization.errors import GraphError, LocalizationConfigError
-from localization.geometry import as_covariance, as_pose, se2_between
+from localization.geometry import as_covariance, as_pose
 
 logger = logging.getLogger(__name__)
 
@@ -134,6 +134,16 @@ def _pose2(p: FloatArray) -> gtsam.Pose2:
 
 def _gaussian(cov: FloatArray) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=np.float64))
+
+
+def _robust_closure(
+    i: int, j: int, z: FloatArray, cov: FloatArray, k: float
+) -> gtsam.BetweenFactorPose2:
+    """A loop closure as a Huber-robust between factor (threshold ``k``, whitened units)."""
+    noise = gtsam.noiseModel.Robust.Create(
+        gtsam.noiseModel.mEstimator.Huber.Create(k), _gaussian(cov)
+    )
+    return gtsam.BetweenFactorPose2(int(i), int(j), _pose2(z), noise)
 
 
 class PoseGraph:
@@ -242,16 +252,10 @@ class PoseGraph:
         self._last_drift_ratio = 0.0
 
     # ------------------------------------------------------------------------------ queries
-    def chain_poses(self) -> FloatArray:
-        """Every pose (N, 3) along the odometry chain alone (no loop closure)."""
+    def odometry_chain(self) -> FloatArray:
+        """Every pose (N, 3) along the odometry chain alone — where the poses are without
+        any loop closure (so without a false one)."""
         return np.array(self._chain)
-
-    def chain_between(self, i: int, j: int) -> FloatArray:
-        """Pose j in pose i's frame (3,) along the odometry chain alone — what the relative
-        pose is without any loop closure (so without a false one)."""
-        self._check_key(i, "i")
-        self._check_key(j, "j")
-        return se2_between(self._chain[int(i)], self._chain[int(j)])
 
     @property
     def n_poses(self) -> int:
@@ -404,11 +408,8 @@ class PoseGraph:
                 return self._park(
                     i, j, z, cov, k, d2, f"pairwise inconsistent with {bad} of {n_act} active"
                 )
-        noise = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(k), _gaussian(cov)
-        )
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.BetweenFactorPose2(i, j, _pose2(z), noise))
+        graph.add(_robust_closure(i, j, z, cov, k))
         before = self._estimate.copy()
         result = self._isam.update(graph, gtsam.Values())
         idx = int(result.getNewFactorsIndices()[0])
@@ -445,10 +446,7 @@ class PoseGraph:
         graph = gtsam.NonlinearFactorGraph()
         for c in closure_ids:
             rec = self.loop_closures[c]
-            noise = gtsam.noiseModel.Robust.Create(
-                gtsam.noiseModel.mEstimator.Huber.Create(rec.kernel_k), _gaussian(rec.covariance)
-            )
-            graph.add(gtsam.BetweenFactorPose2(rec.i, rec.j, _pose2(rec.measured), noise))
+            graph.add(_robust_closure(rec.i, rec.j, rec.measured, rec.covariance, rec.kernel_k))
         result = self._isam.update(graph, gtsam.Values())
         for c, idx in zip(closure_ids, result.getNewFactorsIndices(), strict=True):
             rec = self.loop_closures[c]
@@ -483,13 +481,15 @@ class PoseGraph:
         for rec in self.loop_closures:
             if not rec.active:
                 continue
-            noise = _gaussian(rec.covariance)
-            if robust:
-                noise = gtsam.noiseModel.Robust.Create(
-                    gtsam.noiseModel.mEstimator.Huber.Create(rec.kernel_k), noise
-                )
             idx.append(g.size())
-            g.add(gtsam.BetweenFactorPose2(rec.i, rec.j, _pose2(rec.measured), noise))
+            if robust:
+                g.add(_robust_closure(rec.i, rec.j, rec.measured, rec.covariance, rec.kernel_k))
+            else:
+                g.add(
+                    gtsam.BetweenFactorPose2(
+                        rec.i, rec.j, _pose2(rec.measured), _gaussian(rec.covariance)
+                    )
+                )
         return g, idx
 
     def verify_loop_closures(

@@ -652,11 +652,11 @@ class Localizer:
         w = self._loop_params.submap
         lp = self._loop_params
         cands = [(j, se2_between(est[j], est[k])) for j in find_candidates(est, k, lp, eligible)]
-        if self.config.loop.chain_guess:
-            # a false closure can bend the estimate until the revisit's true closures are
-            # neither candidates nor registered from its guess; the odometry chain is
-            # independent of every closure (docs/localization.md, house 3009)
-            chain = self._graph.chain_poses()
+        # a false closure can bend the estimate until the revisit's true closures are neither
+        # candidates nor registered from its guess; the odometry chain is independent of
+        # every closure (docs/localization.md, house 3009)
+        chain = self._graph.odometry_chain() if self.config.loop.chain_guess else None
+        if chain is not None:
             seen = {j for j, _ in cands}
             for j in find_candidates(chain, k, lp, eligible):
                 g2 = se2_between(chain[j], chain[k])
@@ -670,8 +670,8 @@ class Localizer:
                 if m != j and self._keyframes.has_scan(m)
             }
             ver = self._keyframes.verify(j, k, guess, near or None)
-            if not ver.accepted and self.config.loop.chain_guess:
-                alt = self._graph.chain_between(j, k)
+            if not ver.accepted and chain is not None:
+                alt = se2_between(chain[j], chain[k])
                 if _differs(guess, alt):
                     ver2 = self._keyframes.verify(j, k, alt, near or None)
                     if ver2.accepted:
