@@ -23,7 +23,8 @@ gate or the online consistency check turns away is *parked* (at most ``max_parke
 oldest leave first) rather than dropped, and the batch check's consistency step chooses among
 the active *and* the parked closures: active ones outside the largest consistent set are
 removed, parked ones inside it re-admitted — but only a parked closure that another closure
-confirms through a short cycle (at most ``parked_cycle_steps`` odometry steps), because across
+confirms through a short cycle (at most ``parked_cycle_steps`` odometry steps, gated at
+``parked_confirm_chi2``), because across
 a long stretch almost any pair is "consistent" and a few uncorroborated false closures would
 outvote the two or three true ones of a sparse graph (measured, docs/localization.md).
 
@@ -128,6 +129,38 @@ class GncReport:
     readmitted: list[int] = field(default_factory=list)
 
 
+class _Rows:
+    """An append-only float array (N, *row shape) with amortised O(1) appends — the graph
+    grows by one pose per step, and ``np.vstack`` / ``np.array(list)`` per step made every
+    step O(N). :meth:`view` is a read-only view of the filled rows."""
+
+    def __init__(self, rows: FloatArray) -> None:
+        self._buf = np.array(rows, dtype=np.float64)
+        self._n = len(self._buf)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, row: FloatArray) -> None:
+        if self._n == len(self._buf):
+            grown = np.empty((max(8, 2 * self._n), *self._buf.shape[1:]))
+            grown[: self._n] = self._buf[: self._n]
+            self._buf = grown
+        self._buf[self._n] = row
+        self._n += 1
+
+    def view(self) -> FloatArray:
+        v = self._buf[: self._n]
+        v.flags.writeable = False
+        return v
+
+    def replace(self, rows: FloatArray) -> None:
+        if rows.shape[1:] != self._buf.shape[1:]:
+            raise ValueError(f"row shape {rows.shape[1:]} != {self._buf.shape[1:]}")
+        self._buf = np.array(rows, dtype=np.float64)
+        self._n = len(self._buf)
+
+
 def _pose2(p: FloatArray) -> gtsam.Pose2:
     return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
 
@@ -175,6 +208,9 @@ class PoseGraph:
             (0: none; see the module docstring).
         parked_cycle_steps: a parked closure is re-admitted only when a closure consistent
             with it forms a cycle of at most this many odometry steps with it.
+        parked_confirm_chi2: the χ² gate of that confirming pair (default: the pairwise
+            gate's 99 %; 95 % kept a false closure out in one measured episode and a true
+            one in another, docs/results/localization.md).
     """
 
     def __init__(
@@ -194,6 +230,7 @@ class PoseGraph:
         pcm_online_fraction: float = 0.5,
         max_parked: int = 100,
         parked_cycle_steps: int = 60,
+        parked_confirm_chi2: float = CHI2_3DOF_99,
     ) -> None:
         p0 = as_pose(initial_pose, "initial_pose").reshape(3)
         if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:
@@ -222,6 +259,11 @@ class PoseGraph:
                 raise LocalizationConfigError(f"{name} must be an int >= 0, got {v}")
         self.max_parked = max_parked
         self.parked_cycle_steps = parked_cycle_steps
+        if not (math.isfinite(parked_confirm_chi2) and parked_confirm_chi2 > 0):
+            raise LocalizationConfigError(
+                f"parked_confirm_chi2 must be finite and > 0, got {parked_confirm_chi2}"
+            )
+        self.parked_confirm_chi2 = parked_confirm_chi2
         self.min_drift_ratio = min_drift_ratio
         self.pcm_chi2 = pcm_chi2
         self.pcm_online_fraction = pcm_online_fraction
@@ -241,21 +283,22 @@ class PoseGraph:
         self._prior_cov = np.diag(np.square(np.asarray(prior_sigmas, dtype=np.float64)))
         self._initial_pose = p0
         self._odometry: list[_Edge] = []
-        self._chain: list[FloatArray] = [p0.copy()]  # dead-reckoned odometry chain
+        self._chain = _Rows(p0.reshape(1, 3))  # dead-reckoned odometry chain
+        self._step_covs = _Rows(np.zeros((0, 3, 3)))  # the odometry edges' covariances
         self.loop_closures: list[LoopClosureRecord] = []
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose2(0, _pose2(p0), _gaussian(self._prior_cov)))
         values = gtsam.Values()
         values.insert(0, _pose2(p0))
         self._isam.update(graph, values)
-        self._estimate = p0.reshape(1, 3).copy()
+        self._estimate = _Rows(p0.reshape(1, 3))
         self._last_drift_ratio = 0.0
 
     # ------------------------------------------------------------------------------ queries
     def odometry_chain(self) -> FloatArray:
         """Every pose (N, 3) along the odometry chain alone — where the poses are without
-        any loop closure (so without a false one)."""
-        return np.array(self._chain)
+        any loop closure (so without a false one); a read-only view, no copy."""
+        return self._chain.view()
 
     @property
     def n_poses(self) -> int:
@@ -269,14 +312,14 @@ class PoseGraph:
 
     def latest(self) -> FloatArray:
         """Current estimate (3,) of the newest pose."""
-        return self._estimate[-1].copy()
+        return self._estimate.view()[-1].copy()
 
     def estimate(self) -> FloatArray:
         """Current estimates (N, 3) of all poses (index = key), recomputed from iSAM2."""
         values = self._isam.calculateEstimate()
         est = np.array([self._pose_of(values, k) for k in range(self.n_poses)])
-        self._estimate = est
-        return est.copy()
+        self._estimate.replace(est)
+        return est
 
     def marginal_covariance(self, key: int) -> FloatArray:
         """Marginal covariance (3, 3) of pose ``key`` in its own body frame (GTSAM's
@@ -308,7 +351,7 @@ class PoseGraph:
         d = as_pose(delta, "delta").reshape(3)
         cov = as_covariance(covariance, "odometry covariance")
         k = self.n_poses
-        guess = self._estimate[-1]
+        guess = self._estimate.view()[-1]
         c, s = math.cos(guess[2]), math.sin(guess[2])
         init = np.array(
             [guess[0] + c * d[0] - s * d[1], guess[1] + s * d[0] + c * d[1], guess[2] + d[2]]
@@ -319,9 +362,10 @@ class PoseGraph:
         values.insert(k, _pose2(init))
         self._isam.update(graph, values)
         self._odometry.append(_Edge(k - 1, k, d, cov))
-        self._chain.append(chain_poses(self._chain[-1], d.reshape(1, 3))[1])
+        self._step_covs.append(cov)
+        self._chain.append(chain_poses(self._chain.view()[-1], d.reshape(1, 3))[1])
         latest = self._isam.calculateEstimatePose2(k)
-        self._estimate = np.vstack([self._estimate, [latest.x(), latest.y(), latest.theta()]])
+        self._estimate.append(np.array([latest.x(), latest.y(), latest.theta()]))
         return k
 
     def check_loop_closure(
@@ -367,8 +411,8 @@ class PoseGraph:
         return int(np.sum(d2[0, :-1] > self.pcm_chi2)), len(act)
 
     def _pairwise(self, recs: list[LoopClosureRecord], rows: list[int] | None = None) -> FloatArray:
-        chain = np.array(self._chain)
-        steps = np.array([e.covariance for e in self._odometry]).reshape(-1, 3, 3)
+        chain = self._chain.view()
+        steps = self._step_covs.view()
         return pairwise_consistency(
             [r.i for r in recs],
             [r.j for r in recs],
@@ -410,7 +454,7 @@ class PoseGraph:
                 )
         graph = gtsam.NonlinearFactorGraph()
         graph.add(_robust_closure(i, j, z, cov, k))
-        before = self._estimate.copy()
+        before = self._estimate.view().copy()
         result = self._isam.update(graph, gtsam.Values())
         idx = int(result.getNewFactorsIndices()[0])
         for _ in range(self.extra_updates):
@@ -461,14 +505,17 @@ class PoseGraph:
                 raise GraphError(f"no active loop closure with id {cid}")
         if not closure_ids:
             return None
-        before = self._estimate.copy()
+        before = self._estimate.view().copy()
+        self._remove(closure_ids)
+        return self._correction(before, f"removed loop closures {closure_ids}")
+
+    def _remove(self, closure_ids: list[int]) -> None:
         idx = [self.loop_closures[c].isam_index for c in closure_ids]
         self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), idx)
         for _ in range(self.extra_updates):
             self._isam.update()
         for c in closure_ids:
             self.loop_closures[c].active = False
-        return self._correction(before, f"removed loop closures {closure_ids}")
 
     def batch_graph(self, robust: bool = False) -> tuple[gtsam.NonlinearFactorGraph, list[int]]:
         """The whole graph as a ``NonlinearFactorGraph`` (prior, odometry, active closures;
@@ -516,7 +563,8 @@ class PoseGraph:
         if self.pcm_chi2 is not None and len(active) + len(parked) >= 2:
             pool = active + parked
             recs = [self.loop_closures[c] for c in pool]
-            ok = self._pairwise(recs) <= self.pcm_chi2
+            d2 = self._pairwise(recs)
+            ok = d2 <= self.pcm_chi2
             # A parked closure was turned away once; it comes back only when another closure
             # confirms it through a short cycle. Across a long odometry stretch almost any
             # pair is "consistent", and uncorroborated false closures would outvote the true
@@ -529,15 +577,15 @@ class PoseGraph:
             short = (hi - lo)[:, None] + (hi - lo)[None] - 2 * common <= self.parked_cycle_steps
             np.fill_diagonal(short, False)
             is_parked = np.arange(len(pool)) >= len(active)
-            use = ~is_parked | (ok & short).any(axis=1)
+            use = ~is_parked | ((d2 <= self.parked_confirm_chi2) & short).any(axis=1)
             sel = np.flatnonzero(use)
             keep = {pool[sel[n]] for n in max_consistent_set(ok[np.ix_(sel, sel)])}
             inconsistent = [c for c in active if c not in keep]
             readmitted = [c for c in parked if c in keep]
-            before = self._estimate.copy()
+            before = self._estimate.view().copy()
             if inconsistent:
                 logger.info("pairwise consistency removed loop closures %s", inconsistent)
-                self.remove_loop_closures(inconsistent)
+                self._remove(inconsistent)  # one correction event for the whole check, below
             if readmitted:
                 logger.info("pairwise consistency re-admitted parked closures %s", readmitted)
                 self._readmit(readmitted)

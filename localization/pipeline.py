@@ -90,8 +90,15 @@ class LocalizationMode(str, Enum):
 #: The planar backend's accuracy-first setting (``LocalizerConfig(planar=PLANAR_SETTING)``),
 #: used by the localisation experiment and the online pipeline's default: the correlative
 #: search as a second start and the matched-fraction fallback at 0.2 instead of 0.3 (chosen
-#: on seed-0 episodes, docs/results/localization.md).
-PLANAR_SETTING: dict[str, Any] = {"correlative": True, "min_fitness": 0.2}
+#: on seed-0 episodes), and the prior's own alignment as a rival minimum that widens the
+#: step's covariance when its cost is no higher than the chosen one's (after held-out house
+#: 2009, checked on seeds 0 and 1; docs/results/localization.md).
+PLANAR_SETTING: dict[str, Any] = {
+    "correlative": True,
+    "min_fitness": 0.2,
+    "prior_start": True,
+    "ambiguity_ratio": 1.0,
+}
 
 
 class _Section(BaseModel):
@@ -167,6 +174,8 @@ class PlanarConfig(_Section):
     correlative_max_span: tuple[float, float] = PlanarParams.correlative_max_span
     correlative_points: int = PlanarParams.correlative_points
     correlative_cap: float = PlanarParams.correlative_cap
+    ambiguity_ratio: float = PlanarParams.ambiguity_ratio
+    prior_start: bool = PlanarParams.prior_start
 
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)
@@ -237,6 +246,7 @@ class GraphConfig(_Section):
     pcm_online_fraction: float = 0.5
     max_parked: int = 100
     parked_cycle_steps: int = 60
+    parked_confirm_chi2: float = 11.345
     report_covariance: bool = True
 
 

@@ -41,6 +41,20 @@ alignment runs from its best pose too and the lower truncated cost wins (as for 
 KISS-ICP seed). Bare commanded motion under actuation noise is off by up to 0.2 m / 0.3 rad,
 where the heading search at the prior's translation picks a wrong heading.
 
+Rival minima (``ambiguity_ratio``, ``prior_start``): every start that converges to a
+different minimum than the chosen one is a *rival*, reported in ``HealthReport.rivals`` as
+its offset from the chosen step (in the step's frame) and its truncated cost over the
+chosen one's. ``prior_start`` aligns from the prior itself as one more rival when the
+heading search moved the start. Rivals never change the estimate — choosing by the
+truncated cost among more starts was measured to fall onto aliases — but a rival whose cost
+ratio is at most ``ambiguity_ratio`` and which lies outside the step's own covariance
+(squared Mahalanobis distance > :data:`RIVAL_CHI2`; nearer rivals are the same basin, and
+inflating by them loosened the consistency tests enough to re-admit a false closure,
+measured) adds the outer product of its offset to the step's covariance. A turn in place
+that two basins explain about equally well is then uncertain in the graph, and a loop
+closure that finds the other basin can pull the heading there instead of being gated out
+(held-out house 2009, step 145: 0.35 rad wrong at σθ = 0.017 rad).
+
 Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
 is the first frame's base frame; poses (x [m], y [m], θ [rad]).
 """
@@ -82,6 +96,10 @@ from localization.odometry import (
 
 FloatArray = NDArray[np.float64]
 
+#: A rival minimum is a separate basin when its offset's squared Mahalanobis distance under
+#: the step's covariance exceeds this (χ²(3) at 99.9 %).
+RIVAL_CHI2 = 16.27
+
 
 @dataclass(frozen=True)
 class PlanarParams:
@@ -102,7 +120,10 @@ class PlanarParams:
     :func:`correlative_search` over ±3σ of the prior (σ including the steps since the last
     full registration), at most ``correlative_max_span`` (m, rad), on a grid of
     ``correlative_step`` (m, rad), with every n-th scan point (n = ⌊N / correlative_points⌋,
-    at least 1) and the distance cap ``correlative_cap`` (m).
+    at least 1) and the distance cap ``correlative_cap`` (m). ``ambiguity_ratio``: rival
+    minima with a truncated cost at most this multiple of the chosen one's widen the step's
+    covariance (0 = off); ``prior_start``: also align from the prior as a rival (see the
+    module docstring).
     """
 
     voxel: float = 0.03
@@ -130,6 +151,8 @@ class PlanarParams:
     correlative_max_span: tuple[float, float] = (0.4, 0.5)
     correlative_points: int = 150
     correlative_cap: float = 0.1
+    ambiguity_ratio: float = 0.0
+    prior_start: bool = False
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
@@ -152,6 +175,10 @@ class PlanarParams:
         if not all(math.isfinite(v) and v > 0 for v in corr) or self.correlative_points < 1:
             raise LocalizationConfigError(
                 "correlative steps, spans and cap must be finite and > 0, points >= 1"
+            )
+        if not (math.isfinite(self.ambiguity_ratio) and self.ambiguity_ratio >= 0):
+            raise LocalizationConfigError(
+                f"ambiguity_ratio must be finite and >= 0 (0 = off): {self.ambiguity_ratio}"
             )
         if not all(math.isfinite(v) and v >= 0 for v in self.seed_tolerance):
             raise LocalizationConfigError(
@@ -394,6 +421,7 @@ class PlanarScanOdometry:
         prior_info = np.linalg.inv(r3 @ prior_cov @ r3.T)
         fallback: str | None = None
         correction: FloatArray | None = None
+        rivals: list[tuple[FloatArray, float]] = []
         new_pose, src, cov = prior_pose, SOURCE_PRIOR, prior_cov
         if len(scan) < pp.min_points:
             fallback = f"few points: {len(scan)} vertical-surface cells < {pp.min_points}"
@@ -417,6 +445,7 @@ class PlanarScanOdometry:
             if pp.correlative:
                 seeds.append(self._correlative_seed(scan, prior_pose, prior_cov))
             est_cost: float | None = None  # of the current est, computed when first needed
+            losers: list[tuple[FloatArray, float]] = []  # converged minima that lost
             for seed in seeds:
                 if _within(se2_between(est, seed), pp.seed_tolerance):
                     continue  # it would converge to the same minimum
@@ -427,8 +456,29 @@ class PlanarScanOdometry:
                 if est_cost is None:  # an estimate without information loses to any other
                     est_cost = self._truncated_cost(est, scan.points) if info.any() else math.inf
                 if alt_cost < est_cost:
+                    if info.any():
+                        losers.append((est, est_cost))
                     est, info, frac = alt
                     est_cost = alt_cost
+                else:
+                    losers.append((alt[0], alt_cost))
+            if pp.prior_start and not _within(se2_between(start, prior_pose), pp.seed_tolerance):
+                # only a hypothesis for the covariance: selecting by the truncated cost among
+                # more starts was measured to fall onto aliases (docs/results/localization.md)
+                alt = self._align(scan, prior_pose, prior_pose, prior_info)
+                if alt[1].any():
+                    losers.append((alt[0], self._truncated_cost(alt[0], scan.points)))
+            if losers and est_cost is None:
+                est_cost = self._truncated_cost(est, scan.points) if info.any() else math.inf
+            d_est = se2_between(self._pose, est)
+            seen = [est]
+            for q, c in losers:
+                if any(_within(se2_between(o, q), pp.seed_tolerance) for o in seen):
+                    continue  # the same minimum, reached from two starts
+                seen.append(q)
+                d = se2_between(self._pose, q) - d_est
+                d[2] = float(wrap_angle(d[2]))
+                rivals.append((d, c / est_cost if est_cost else math.inf))
             correction = se2_between(prior_pose, est)
             if frac < pp.min_fitness or not info.any():
                 fallback = f"scan matched poorly: {frac:.2f} of the points < {pp.min_fitness}"
@@ -445,6 +495,11 @@ class PlanarScanOdometry:
                 cov = 0.5 * (cov + cov.T) + np.diag(
                     [pp.cov_floor_xy**2, pp.cov_floor_xy**2, pp.cov_floor_theta**2]
                 )
+                own = cov
+                for d, ratio in rivals:
+                    # a rival the step's covariance already covers is the same basin
+                    if ratio <= pp.ambiguity_ratio and d @ np.linalg.solve(own, d) > RIVAL_CHI2:
+                        cov = cov + np.outer(d, d)
                 src = SOURCE_ICP
                 ev, vec = np.linalg.eigh(info[:2, :2])
                 if ev[0] < 1.0 / prior_cov[0, 0]:  # the prior's xy block is isotropic
@@ -478,7 +533,7 @@ class PlanarScanOdometry:
             cov,
             src,
             fallback,
-            HealthReport(len(scan), spread, correction),
+            HealthReport(len(scan), spread, correction, tuple(rivals)),
             closure_pts,
             prior,
             prior_cov,

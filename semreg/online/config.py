@@ -170,7 +170,12 @@ def _default_localization_options() -> dict[str, dict[str, Any]]:
     # keeps the two equal
     return {
         "icp": {"backend": "planar"},
-        "planar": {"correlative": True, "min_fitness": 0.2},
+        "planar": {
+            "correlative": True,
+            "min_fitness": 0.2,
+            "prior_start": True,
+            "ambiguity_ratio": 1.0,
+        },
         "calibration": {"enabled": True},
     }
 

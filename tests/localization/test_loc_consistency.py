@@ -14,7 +14,7 @@ from localization.consistency import (
 )
 from localization.errors import LocalizationConfigError, LoopClosureError
 from localization.geometry import se2_between, se2_integrate
-from localization.graph import PoseGraph
+from localization.graph import LoopClosureRecord, PoseGraph
 
 ODO_SIG = np.array([0.02, 0.02, 0.01])
 ODO_COV = np.diag(ODO_SIG**2)
@@ -294,3 +294,49 @@ def test_a_parked_closure_nothing_confirms_stays_out() -> None:
     report = g.verify_loop_closures()
     assert report.readmitted == [] and true_id in report.kept
     assert g.loop_closures[dec.closure_id].parked and not g.loop_closures[dec.closure_id].active
+
+
+def test_a_parked_closure_needs_a_clear_confirmation() -> None:
+    """``parked_confirm_chi2`` gates the short cycle that confirms a parked closure: a
+    closure consistent with its partner at χ²(3, 99 %) (the default, the pairwise gate's)
+    but not at 95 % comes back under the first and stays out under the second. (Tuning
+    house 1009 had a false closure 0.8 m off confirmed at a squared distance of 10.9; 95 %
+    cost a true closure in house 3014, so the default stays at 99 %.)"""
+    truth = _square_loop()
+
+    def setup(confirm: float) -> tuple[PoseGraph, int]:
+        g = _graph(truth, 7)
+        g.parked_confirm_chi2 = confirm
+        a = g.add_loop_closure(88, 132, se2_between(truth[88], truth[132]), LC_COV)
+        assert a.accepted
+        return g, len(g.loop_closures)
+
+    g, _ = setup(CHI2_3DOF_95)
+    rec_a = g.loop_closures[0]
+    z0 = se2_between(truth[90], truth[130])
+    direction = np.array([0.05, 0.05, 0.02])
+    # size the error so the pair's squared distance lands between the two gates (both ways)
+    scales = np.linspace(0.0, 20.0, 401)
+    d2 = np.array(
+        [
+            g._pairwise([rec_a, LoopClosureRecord(90, 130, z0 + s * direction, LC_COV, 0.0, -1)])
+            for s in scales
+        ]
+    )
+    band = (np.minimum(d2[:, 0, 1], d2[:, 1, 0]) > CHI2_3DOF_95 + 0.5) & (
+        np.maximum(d2[:, 0, 1], d2[:, 1, 0]) < CHI2_3DOF_99 - 0.5
+    )
+    assert band.any(), d2[:, 0, 1]
+    z_false = z0 + scales[np.flatnonzero(band)[0]] * direction
+    readmitted = {}
+    for confirm in (CHI2_3DOF_95, CHI2_3DOF_99):
+        g, cid = setup(confirm)
+        dec = g._park(90, 130, z_false, LC_COV, 3.0, 20.0, "test")
+        assert dec.closure_id == cid and g.loop_closures[cid].parked
+        report = g.verify_loop_closures()
+        readmitted[confirm] = cid in report.readmitted
+    assert readmitted == {CHI2_3DOF_95: False, CHI2_3DOF_99: True}
+    with pytest.raises(LocalizationConfigError):
+        PoseGraph(parked_confirm_chi2=0.0)
+    with pytest.raises(LocalizationConfigError):
+        PoseGraph(parked_confirm_chi2=float("nan"))

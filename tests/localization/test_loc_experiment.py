@@ -136,3 +136,52 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     d["loop"]["chain_guess"] = False
     old, old_kept = run(LocalizerConfig(**d), inject=True)
     assert old_kept and old > 3 * clean, (clean, old)
+
+
+@pytest.mark.slow
+def test_an_ambiguous_turn_stays_uncertain_until_a_closure_resolves_it() -> None:
+    """Held-out house 2009 (``actuation_only``), step 145: a turn in place (commanded
+    0.175 rad, executed 0.292) that two basins of the scan match explain; the lower-cost
+    basin is 0.35 rad wrong. The alignment from the prior finds the true one as a rival,
+    the step's covariance covers it, and the revisit's closures then correct the heading
+    instead of being gated out. The estimate of every step is the same with and without."""
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments.localization_ate import (
+        _with_mode,
+        default_experiment_config,
+        make_odometry,
+        record_episode,
+    )
+    from localization import Localizer, LocalizerConfig
+    from localization.geometry import se2_between
+    from localization.odometry import OdometryStep
+    from localization.trajectory import ate
+
+    rec = record_episode("actuation_only", 2009, 500, 128)
+    gt = rec.poses
+    base = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    assert base.planar.prior_start and base.planar.ambiguity_ratio > 0
+    d = base.model_dump()
+    d["planar"]["ambiguity_ratio"] = 0.0
+    off = LocalizerConfig(**d)
+
+    def run(config: LocalizerConfig) -> tuple[list[OdometryStep], float]:
+        odo = make_odometry(config, rec.camera)
+        steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(501)]
+        loc = Localizer(config, rec.camera, gt[0])
+        for k in range(501):
+            loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
+        loc.verify_loop_closures()
+        return steps, ate(loc.trajectory(), gt).rmse
+
+    with_rivals, graph_on = run(base)
+    without, graph_off = run(off)
+    for a, b in zip(with_rivals, without, strict=True):
+        np.testing.assert_array_equal(a.delta, b.delta)
+    s = with_rivals[145]
+    err = se2_between(se2_between(gt[144], gt[145]), s.delta)
+    assert abs(err[2]) > 0.3  # the odometry's choice is the wrong basin
+    # a rival sits on the truth: its offset undoes the heading error
+    assert any(abs(float(dr[2]) + float(err[2])) < 0.02 for dr, _ in s.health.rivals)
+    assert np.sqrt(s.covariance[2, 2]) > 0.3 > 10 * np.sqrt(without[145].covariance[2, 2])
+    assert graph_off > 1.0 and graph_on < 0.2, (graph_on, graph_off)

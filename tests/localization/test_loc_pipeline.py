@@ -131,7 +131,7 @@ def test_config_errors() -> None:
         LocalizerConfig(loop={"gnc_inlier_chi2": 0.0})
     with pytest.raises(LocalizationConfigError):
         Localizer(LocalizerConfig(), None)
-    for bad in ({"max_parked": -1}, {"parked_cycle_steps": -5}):
+    for bad in ({"max_parked": -1}, {"parked_cycle_steps": -5}, {"parked_confirm_chi2": 0.0}):
         with pytest.raises(LocalizationConfigError):
             Localizer(LocalizerConfig(mode="pose_graph", graph=bad), cam)
     assert LocalizationMode.resolve("Pose_Graph") is LocalizationMode.POSE_GRAPH

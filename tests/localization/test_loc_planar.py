@@ -347,3 +347,44 @@ def test_kiss_seed_is_not_calibrated_a_second_time() -> None:
     assert odo.calibration is not None and odo.kiss_seed.calibration is None
     kiss = make_odometry(LocalizerConfig(calibration={"enabled": True}), CameraModel.from_hfov(64))
     assert isinstance(kiss, KissIcpOdometry) and kiss.calibration is not None
+
+
+def test_rival_minima_widen_the_covariance_but_not_the_estimate(box_episode: Episode) -> None:
+    # the slip of the correlative test: the heading search's start settles 0.3 m off, the
+    # correlative start on the truth; the loser is reported as a rival and, within the cost
+    # ratio, widens the step's covariance by its offset's outer product
+    ep = box_episode
+    loose = MotionNoise(prior_xy=0.1, prior_theta=0.12, prior_theta_per_rad=0.2)
+    truth = se2_between(ep.poses[20], ep.poses[21])
+    prior = truth + np.array([0.0, 0.3, 0.2])
+    steps = {}
+    for ratio in (0.0, 1e9):
+        params = PlanarParams(correlative=True, ambiguity_ratio=ratio, prior_start=True)
+        odo = PlanarScanOdometry(ep.camera, params=params, noise=loose)
+        for k in range(21):
+            odo.step(ep.depths[k], se2_between(ep.poses[k - 1], ep.poses[k]) if k else np.zeros(3))
+        steps[ratio] = odo.step(ep.depths[21], prior)
+    off, on = steps[0.0], steps[1e9]
+    np.testing.assert_array_equal(off.delta, on.delta)
+    assert off.source == on.source == SOURCE_ICP
+    e = se2_between(truth, on.delta)
+    assert np.hypot(e[0], e[1]) < 0.02 and abs(e[2]) < 0.01
+    assert len(on.health.rivals) >= 1 and len(on.health.rivals) == len(off.health.rivals)
+    far = [d for d, ratio in on.health.rivals if np.hypot(d[0], d[1]) > 0.1]
+    assert far and all(ratio > 1.0 for _, ratio in on.health.rivals)  # the winner is cheapest
+    added = sum(np.outer(d, d) for d, _ in on.health.rivals)
+    np.testing.assert_allclose(on.covariance - off.covariance, added, atol=1e-12)
+    # a ratio below the rivals' keeps the covariance
+    tight = PlanarParams(correlative=True, ambiguity_ratio=0.5, prior_start=True)
+    odo = PlanarScanOdometry(ep.camera, params=tight, noise=loose)
+    for k in range(21):
+        odo.step(ep.depths[k], se2_between(ep.poses[k - 1], ep.poses[k]) if k else np.zeros(3))
+    np.testing.assert_array_equal(odo.step(ep.depths[21], prior).covariance, off.covariance)
+
+
+def test_ambiguity_settings_are_validated() -> None:
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(LocalizationConfigError):
+            PlanarParams(ambiguity_ratio=bad)
+        with pytest.raises(LocalizationConfigError):
+            LocalizerConfig(planar={"ambiguity_ratio": bad})
