@@ -155,10 +155,13 @@ class _Rows:
         return v
 
     def replace(self, rows: FloatArray) -> None:
+        """Overwrite all rows (in place when they fit, so the spare room is kept)."""
         if rows.shape[1:] != self._buf.shape[1:]:
             raise ValueError(f"row shape {rows.shape[1:]} != {self._buf.shape[1:]}")
-        self._buf = np.array(rows, dtype=np.float64)
-        self._n = len(self._buf)
+        if len(rows) > len(self._buf):
+            self._buf = np.empty((2 * len(rows), *self._buf.shape[1:]))
+        self._buf[: len(rows)] = rows
+        self._n = len(rows)
 
 
 def _pose2(p: FloatArray) -> gtsam.Pose2:
@@ -208,9 +211,10 @@ class PoseGraph:
             (0: none; see the module docstring).
         parked_cycle_steps: a parked closure is re-admitted only when a closure consistent
             with it forms a cycle of at most this many odometry steps with it.
-        parked_confirm_chi2: the χ² gate of that confirming pair (default: the pairwise
-            gate's 99 %; 95 % kept a false closure out in one measured episode and a true
-            one in another, docs/results/localization.md).
+        parked_confirm_chi2: the χ² gate of that confirming pair (default χ²(3, 99 %), the
+            default of ``pcm_chi2``, and independent of it; 95 % kept a false closure out in
+            one measured episode and lost a true one in another,
+            docs/results/localization.md).
     """
 
     def __init__(

@@ -217,8 +217,9 @@ class HealthReport:
     """What the health check saw: wall-band points used, normal spread in [0, 1], the ICP
     correction of the prior ``prior^-1 ⊕ icp`` (None when ICP did not run), and the planar
     backend's rival minima: ``(offset (3,), cost ratio)`` per other converged start, the
-    offset from the chosen step in the previous base frame (m, m, rad) and its truncated
-    cost over the chosen one's (see :mod:`localization.planar`)."""
+    offset from the chosen registration's step in the previous base frame (m, m, rad; after
+    a fallback the chosen registration is the rejected one) and its truncated cost over the
+    chosen one's (see :mod:`localization.planar`)."""
 
     n_points: int
     normal_spread: float

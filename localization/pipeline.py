@@ -92,7 +92,8 @@ class LocalizationMode(str, Enum):
 #: search as a second start and the matched-fraction fallback at 0.2 instead of 0.3 (chosen
 #: on seed-0 episodes), and the prior's own alignment as a rival minimum that widens the
 #: step's covariance when its cost is no higher than the chosen one's (after held-out house
-#: 2009, checked on seeds 0 and 1; docs/results/localization.md).
+#: 2009, checked on seeds 0 and 1; docs/results/localization.md) — the graph and the filter
+#: both weigh that wider covariance.
 PLANAR_SETTING: dict[str, Any] = {
     "correlative": True,
     "min_fitness": 0.2,

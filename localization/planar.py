@@ -97,8 +97,8 @@ from localization.odometry import (
 FloatArray = NDArray[np.float64]
 
 #: A rival minimum is a separate basin when its offset's squared Mahalanobis distance under
-#: the step's covariance exceeds this (χ²(3) at 99.9 %).
-RIVAL_CHI2 = 16.27
+#: the step's covariance exceeds this (χ²(3) at 99.9 %, the pose graph's closure gate).
+RIVAL_CHI2 = 16.266
 
 
 @dataclass(frozen=True)
@@ -423,6 +423,7 @@ class PlanarScanOdometry:
         correction: FloatArray | None = None
         rivals: list[tuple[FloatArray, float]] = []
         new_pose, src, cov = prior_pose, SOURCE_PRIOR, prior_cov
+        own = cov  # the step's covariance before any widening by rival minima
         if len(scan) < pp.min_points:
             fallback = f"few points: {len(scan)} vertical-surface cells < {pp.min_points}"
         elif self._map is None:
@@ -472,13 +473,18 @@ class PlanarScanOdometry:
                 est_cost = self._truncated_cost(est, scan.points) if info.any() else math.inf
             d_est = se2_between(self._pose, est)
             seen = [est]
-            for q, c in losers:
+            for q, cost in losers:
                 if any(_within(se2_between(o, q), pp.seed_tolerance) for o in seen):
                     continue  # the same minimum, reached from two starts
                 seen.append(q)
                 d = se2_between(self._pose, q) - d_est
                 d[2] = float(wrap_angle(d[2]))
-                rivals.append((d, c / est_cost if est_cost else math.inf))
+                chosen = math.inf if est_cost is None else est_cost
+                if chosen > 0:
+                    ratio = cost / chosen
+                else:  # a perfect fit: only another perfect fit ties it
+                    ratio = 1.0 if cost == 0 else math.inf
+                rivals.append((d, ratio))
             correction = se2_between(prior_pose, est)
             if frac < pp.min_fitness or not info.any():
                 fallback = f"scan matched poorly: {frac:.2f} of the points < {pp.min_fitness}"
@@ -496,10 +502,8 @@ class PlanarScanOdometry:
                     [pp.cov_floor_xy**2, pp.cov_floor_xy**2, pp.cov_floor_theta**2]
                 )
                 own = cov
-                for d, ratio in rivals:
-                    # a rival the step's covariance already covers is the same basin
-                    if ratio <= pp.ambiguity_ratio and d @ np.linalg.solve(own, d) > RIVAL_CHI2:
-                        cov = cov + np.outer(d, d)
+                if pp.ambiguity_ratio > 0:
+                    cov = _widen_by_rivals(own, rivals, pp.ambiguity_ratio)
                 src = SOURCE_ICP
                 ev, vec = np.linalg.eigh(info[:2, :2])
                 if ev[0] < 1.0 / prior_cov[0, 0]:  # the prior's xy block is isotropic
@@ -515,7 +519,10 @@ class PlanarScanOdometry:
                 self.calibration.update(raw, delta)
             self._pending_cov = np.zeros((3, 3))
         else:
-            self._pending_cov = self._pending_cov + cov
+            # the widening is for the graph only: the uncertainty carried into the next
+            # steps' gates and search windows stays the registration's own, so no later
+            # estimate depends on the rivals
+            self._pending_cov = self._pending_cov + own
             if self.calibration is not None:
                 self.calibration.interrupt()
         self._pose = new_pose
@@ -552,6 +559,24 @@ class PlanarScanOdometry:
         z = base[..., 2]
         keep = valid & (z >= c.z_band[0]) & (z <= c.z_band[1])
         return voxel_downsample(base[keep], self.closure_voxel)
+
+
+def _widen_by_rivals(
+    cov: FloatArray, rivals: list[tuple[FloatArray, float]], max_ratio: float
+) -> FloatArray:
+    """``cov`` (3, 3) plus ``d dᵀ`` for each rival ``(d, cost ratio)`` with a ratio at most
+    ``max_ratio`` that is a separate basin: outside ``cov`` and outside every rival already
+    added (squared Mahalanobis distance under ``cov`` > :data:`RIVAL_CHI2`), so two starts
+    that settled a few millimetres apart in the same wrong basin count once."""
+    info = np.linalg.inv(cov)
+    added: list[FloatArray] = []
+    for d, ratio in rivals:
+        if ratio > max_ratio or d @ info @ d <= RIVAL_CHI2:
+            continue
+        if any((d - a) @ info @ (d - a) <= RIVAL_CHI2 for a in added):
+            continue
+        added.append(d)
+    return cov + sum((np.outer(d, d) for d in added), np.zeros((3, 3)))
 
 
 def align_point_to_line(

@@ -22,6 +22,7 @@ from localization.pipeline import PLANAR_SETTING, make_odometry
 from localization.planar import (
     PlanarParams,
     PlanarScanOdometry,
+    _widen_by_rivals,
     correlative_search,
     merge_scans,
     vertical_scan,
@@ -388,3 +389,41 @@ def test_ambiguity_settings_are_validated() -> None:
             PlanarParams(ambiguity_ratio=bad)
         with pytest.raises(LocalizationConfigError):
             LocalizerConfig(planar={"ambiguity_ratio": bad})
+
+
+def test_rivals_never_change_a_later_estimate(box_episode: Episode) -> None:
+    # a widened step must not leak into later steps' gates or search windows (the partial
+    # steps' uncertainty is carried forward): every delta of a run is bit-identical
+    ep = box_episode
+    rng = np.random.default_rng(0)
+    truth = se2_between(ep.poses[:-1], ep.poses[1:])
+    noisy = truth + rng.normal(0.0, [0.05, 0.05, 0.1], truth.shape)
+    tight = MotionNoise(prior_xy=0.01, prior_theta=0.1)  # partial steps along the walls
+    runs = {}
+    for ratio in (0.0, 1e9):
+        params = PlanarParams(correlative=True, prior_start=True, ambiguity_ratio=ratio)
+        odo = PlanarScanOdometry(ep.camera, params=params, noise=tight)
+        runs[ratio] = [
+            odo.step(d, noisy[k - 1] if k else np.zeros(3)) for k, d in enumerate(ep.depths)
+        ]
+    widened = []
+    for a, b in zip(runs[0.0], runs[1e9], strict=True):
+        np.testing.assert_array_equal(a.delta, b.delta)
+        assert a.source == b.source and a.fallback == b.fallback
+        if not np.array_equal(a.covariance, b.covariance):
+            widened.append(b.source)
+            assert np.all(np.linalg.eigvalsh(b.covariance - a.covariance) > -1e-12)
+    # widened partial steps are the case that could leak (their uncertainty is carried on)
+    assert SOURCE_ICP_PARTIAL in widened, widened
+
+
+def test_widening_counts_each_separate_basin_once() -> None:
+    cov = np.diag([0.01**2, 0.01**2, 0.01**2])
+    far = np.array([0.0, 0.0, 0.3])
+    twin = far + np.array([0.002, 0.0, 0.001])  # the same basin, reached from another start
+    near = np.array([0.02, 0.0, 0.0])  # inside the step's own covariance (χ² 4)
+    other = np.array([0.2, 0.0, 0.0])
+    out = _widen_by_rivals(cov, [(far, 0.9), (twin, 0.95), (near, 0.5), (other, 1.0)], 1.0)
+    np.testing.assert_allclose(out, cov + np.outer(far, far) + np.outer(other, other))
+    # above the ratio: ignored
+    np.testing.assert_allclose(_widen_by_rivals(cov, [(other, 1.01)], 1.0), cov)
