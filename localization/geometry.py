@@ -86,6 +86,13 @@ def se2_between(a: ArrayLike, b: ArrayLike) -> FloatArray:
     return se2_compose(se2_inverse(a), b)
 
 
+def se2_within(rel: ArrayLike, tol: tuple[float, float]) -> bool:
+    """Whether a relative pose (3,) is within ``tol`` = (metres of translation, radians of
+    wrapped heading), both inclusive."""
+    r = np.asarray(rel, dtype=np.float64).reshape(3)
+    return math.hypot(r[0], r[1]) <= tol[0] and abs(float(wrap_angle(r[2]))) <= tol[1]
+
+
 def se2_integrate(start: ArrayLike, deltas: ArrayLike) -> FloatArray:
     """Chain ``start ⊕ d_0 ⊕ d_1 ...``: returns (N + 1, 3) poses, the first being ``start``."""
     pose = as_pose(start, "start").reshape(3)

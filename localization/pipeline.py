@@ -39,7 +39,7 @@ from localization.geometry import (
     se2_between,
     se2_compose,
     se2_rotation_jacobian,
-    wrap_angle,
+    se2_within,
 )
 from localization.graph import GncReport, LoopClosureDecision, PoseCorrection, PoseGraph
 from localization.loop_closure import KeyframeStore, LoopClosureParams, find_candidates
@@ -420,9 +420,7 @@ CHAIN_GUESS_TOLERANCE = (0.2, 0.1)
 
 
 def _differs(a: FloatArray, b: FloatArray) -> bool:
-    d = se2_between(a, b)
-    tx, tth = CHAIN_GUESS_TOLERANCE
-    return math.hypot(float(d[0]), float(d[1])) > tx or abs(float(wrap_angle(d[2]))) > tth
+    return not se2_within(se2_between(a, b), CHAIN_GUESS_TOLERANCE)
 
 
 class Localizer:
@@ -693,9 +691,9 @@ class Localizer:
             dec = self._graph.add_loop_closure(j, k, ver.measured, self._loop_params.covariance())
             events.append(LoopClosureEvent(j, k, True, ver.reason, dec))
             accepted |= dec.accepted
-            # a parked closure contradicts the current estimate: worth a batch check too
+            # accepted or parked (a parked closure contradicts the current estimate): either
+            # is worth a batch check
             self._pending_gnc |= dec.closure_id is not None
-        self._pending_gnc |= accepted
         if (
             self._pending_gnc
             and self.config.loop.gnc

@@ -76,6 +76,7 @@ from localization.geometry import (
     as_pose,
     se2_between,
     se2_compose,
+    se2_within,
     voxel_downsample,
     wrap_angle,
 )
@@ -228,11 +229,6 @@ def merge_scans(scans: list[Scan2D], poses: list[FloatArray], voxel: float) -> S
         nrm.append(s.normals @ r.T)
         wts.append(s.weights)
     return _grid_merge(np.concatenate(pts), np.concatenate(nrm), np.concatenate(wts), voxel)
-
-
-def _within(rel: FloatArray, tol: tuple[float, float]) -> bool:
-    """Whether a relative pose (3,) is within ``tol`` = (metres, radians)."""
-    return math.hypot(rel[0], rel[1]) <= tol[0] and abs(float(wrap_angle(rel[2]))) <= tol[1]
 
 
 def _rot(theta: float) -> FloatArray:
@@ -448,7 +444,7 @@ class PlanarScanOdometry:
             est_cost: float | None = None  # of the current est, computed when first needed
             losers: list[tuple[FloatArray, float]] = []  # converged minima that lost
             for seed in seeds:
-                if _within(se2_between(est, seed), pp.seed_tolerance):
+                if se2_within(se2_between(est, seed), pp.seed_tolerance):
                     continue  # it would converge to the same minimum
                 alt = self._align(scan, seed, prior_pose, prior_info)
                 if not alt[1].any():
@@ -463,28 +459,28 @@ class PlanarScanOdometry:
                     est_cost = alt_cost
                 else:
                     losers.append((alt[0], alt_cost))
-            if pp.prior_start and not _within(se2_between(start, prior_pose), pp.seed_tolerance):
+            if pp.prior_start and not se2_within(se2_between(start, prior_pose), pp.seed_tolerance):
                 # only a hypothesis for the covariance: selecting by the truncated cost among
                 # more starts was measured to fall onto aliases (docs/results/localization.md)
                 alt = self._align(scan, prior_pose, prior_pose, prior_info)
                 if alt[1].any():
                     losers.append((alt[0], self._truncated_cost(alt[0], scan.points)))
-            if losers and est_cost is None:
-                est_cost = self._truncated_cost(est, scan.points) if info.any() else math.inf
-            d_est = se2_between(self._pose, est)
-            seen = [est]
-            for q, cost in losers:
-                if any(_within(se2_between(o, q), pp.seed_tolerance) for o in seen):
-                    continue  # the same minimum, reached from two starts
-                seen.append(q)
-                d = se2_between(self._pose, q) - d_est
-                d[2] = float(wrap_angle(d[2]))
-                chosen = math.inf if est_cost is None else est_cost
-                if chosen > 0:
-                    ratio = cost / chosen
-                else:  # a perfect fit: only another perfect fit ties it
-                    ratio = 1.0 if cost == 0 else math.inf
-                rivals.append((d, ratio))
+            if losers:
+                if est_cost is None:
+                    est_cost = self._truncated_cost(est, scan.points) if info.any() else math.inf
+                d_est = se2_between(self._pose, est)
+                seen = [est]
+                for q, cost in losers:
+                    if any(se2_within(se2_between(o, q), pp.seed_tolerance) for o in seen):
+                        continue  # the same minimum, reached from two starts
+                    seen.append(q)
+                    d = se2_between(self._pose, q) - d_est
+                    d[2] = float(wrap_angle(d[2]))
+                    if est_cost > 0:
+                        ratio = cost / est_cost
+                    else:  # a perfect fit: only another perfect fit ties it
+                        ratio = 1.0 if cost == 0 else math.inf
+                    rivals.append((d, ratio))
             correction = se2_between(prior_pose, est)
             if frac < pp.min_fitness or not info.any():
                 fallback = f"scan matched poorly: {frac:.2f} of the points < {pp.min_fitness}"
