@@ -8,6 +8,19 @@ small SE(2) point-to-point ICP (:func:`icp_se2`, scipy ``cKDTree``): corresponde
 rigid motion about the vertical axis (closed-form 2-D Kabsch on x, y), a shrinking
 correspondence gate. It is accepted when the inlier fraction (fitness) and inlier RMSE pass
 thresholds and both clouds constrain two horizontal directions.
+
+Partial closures (``partial_ratio`` > 0, planar scans only): a pair of scans that sees one
+wall direction (a corridor, a wall close ahead) fixes the heading and the translation across
+the wall, but not along it — the registration stays wherever its guess put it there, so the
+guess's drift comes back as a measurement. Measured on ten of the localisation
+experiment's houses with the keyframe thresholds relaxed: all 41 verified closures more than
+10 cm from the truth had their whole error along the weak direction of the registration's
+information (at most 2 cm across it, heading within 0.06 rad). Such a closure is still
+kept, with the covariance along that direction widened to ``partial_sigma``, so it corrects
+the heading — the error that turns into position drift — without asserting the translation
+it cannot see. Keyframes that see one wall direction are then worth a second tier
+(``partial_min_points``), which fills only the candidate slots that well-spread keyframes
+leave.
 """
 
 from __future__ import annotations
@@ -112,7 +125,15 @@ _SUBMAP_VOXEL = 0.03
 
 @dataclass(frozen=True)
 class LoopClosureParams:
-    """Candidate search and verification thresholds (metres, radians, steps)."""
+    """Candidate search and verification thresholds (metres, radians, steps).
+
+    ``partial_ratio``: a verified planar closure whose registration constrains one
+    translation direction less than this fraction of the other (eigenvalue ratio of
+    :func:`weak_direction`) is kept with ``partial_sigma`` (m) along that direction
+    (0 = off, the closure is kept with the plain covariance). ``partial_min_points`` > 0
+    adds a second tier of keyframes: those that fail ``min_points`` / ``min_normal_spread``
+    (one wall direction, few points) but have at least this many points; they fill only the
+    candidate slots the first tier leaves (:func:`find_candidates`)."""
 
     min_gap: int = 20
     radius: float = 1.5
@@ -129,6 +150,9 @@ class LoopClosureParams:
     sigma_xy: float = 0.08
     sigma_theta: float = 0.05
     submap: int = 0
+    partial_ratio: float = 0.0
+    partial_sigma: float = 5.0
+    partial_min_points: int = 0
 
     def __post_init__(self) -> None:
         if self.min_gap < 1 or self.check_every < 1 or self.max_candidates < 1:
@@ -139,18 +163,80 @@ class LoopClosureParams:
             raise LocalizationConfigError(f"submap must be >= 0, got {self.submap}")
         if not (self.sigma_xy > 0 and self.sigma_theta > 0 and self.max_rmse > 0):
             raise LocalizationConfigError("sigma_xy, sigma_theta, max_rmse must be > 0")
+        if self.partial_min_points < 0:
+            raise LocalizationConfigError(
+                f"partial_min_points must be >= 0, got {self.partial_min_points}"
+            )
+        if self.partial_min_points > 0 and self.partial_ratio == 0:
+            raise LocalizationConfigError(
+                "partial_min_points > 0 needs partial_ratio > 0: second-tier keyframes "
+                "leave a direction open, and only partial closures widen it"
+            )
+        if not (0.0 <= self.partial_ratio < 1.0 and self.partial_sigma > 0):
+            raise LocalizationConfigError(
+                f"0 <= partial_ratio < 1 and partial_sigma > 0 needed, got "
+                f"{self.partial_ratio}, {self.partial_sigma}"
+            )
 
     def covariance(self) -> FloatArray:
-        """(3, 3) covariance of a verified closure."""
+        """(3, 3) covariance of a verified closure (before any partial widening)."""
         return np.diag([self.sigma_xy**2, self.sigma_xy**2, self.sigma_theta**2])
 
 
+def weak_direction(pose: ArrayLike, information: ArrayLike) -> tuple[FloatArray, float]:
+    """The translation direction a registration constrains least, in the registered frame.
+
+    ``pose`` (3,): the registered pose of frame j in frame i; ``information`` (3, 3): the
+    registration's information over that pose's parameters (x, y in i's frame, θ), as
+    :func:`localization.planar.register_scans` returns it. The information is moved into
+    j's frame (where a GTSAM ``BetweenFactorPose2`` measures its error) and the heading
+    marginalised out (Schur complement); returns the unit eigenvector (2,) of the smallest
+    eigenvalue and the ratio smallest / largest (0 when the translation block is singular or
+    no information)."""
+    z = as_pose(pose, "pose").reshape(3)
+    info = np.asarray(information, dtype=np.float64)
+    if info.shape != (3, 3) or not np.all(np.isfinite(info)):
+        raise LoopClosureError(f"information must be a finite (3, 3) matrix, got {info.shape}")
+    c, s = math.cos(z[2]), math.sin(z[2])
+    r3 = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    local = r3.T @ info @ r3
+    tt = local[:2, :2]
+    if local[2, 2] > 0:
+        tt = tt - np.outer(local[:2, 2], local[2, :2]) / local[2, 2]
+    ev, vec = np.linalg.eigh(0.5 * (tt + tt.T))
+    ratio = float(max(ev[0], 0.0) / ev[1]) if ev[1] > 0 else 0.0
+    return vec[:, 0].copy(), ratio
+
+
+def closure_covariance(
+    pose: ArrayLike, information: ArrayLike | None, params: LoopClosureParams
+) -> tuple[FloatArray, FloatArray | None]:
+    """(3, 3) covariance of a verified closure in j's frame, and the widened direction (2,)
+    (None when not partial): :meth:`LoopClosureParams.covariance`, plus ``partial_sigma²``
+    along :func:`weak_direction` when its eigenvalue ratio is below ``partial_ratio`` (see
+    the module docstring). Without information (point-to-point ICP) it is not widened."""
+    cov = params.covariance()
+    if params.partial_ratio <= 0 or information is None:
+        return cov, None
+    v, ratio = weak_direction(pose, information)
+    if ratio >= params.partial_ratio:
+        return cov, None
+    cov[:2, :2] += params.partial_sigma**2 * np.outer(v, v)
+    return cov, v
+
+
 def find_candidates(
-    estimate: ArrayLike, query: int, params: LoopClosureParams, eligible: ArrayLike | None = None
+    estimate: ArrayLike,
+    query: int,
+    params: LoopClosureParams,
+    eligible: ArrayLike | None = None,
+    second: ArrayLike | None = None,
 ) -> list[int]:
     """Keys ``j ≤ query - min_gap`` whose estimate is within ``radius`` and ``max_angle`` of
     pose ``query``, nearest first, at most ``max_candidates``. ``eligible`` (N,) bool masks
-    keys that may be used (e.g. those with a keyframe)."""
+    keys that may be used (e.g. those with a keyframe); ``second`` (N,) bool masks keys that
+    only fill the slots the eligible ones leave (the partial tier of
+    :meth:`KeyframeStore.eligible`), so a poorer keyframe nearby never displaces a good one."""
     est = as_pose(estimate, "estimate").reshape(-1, 3)
     if not 0 <= query < len(est):
         raise LoopClosureError(f"query key {query} outside 0..{len(est) - 1}")
@@ -161,17 +247,24 @@ def find_candidates(
     d = np.linalg.norm(cand[:, :2] - est[query, :2], axis=1)
     da = np.abs(wrap_angle(cand[:, 2] - est[query, 2]))
     ok = (d <= params.radius) & (da <= params.max_angle)
+    near = ok
     if eligible is not None:
-        ok &= np.asarray(eligible, dtype=bool)[: last + 1]
+        ok = ok & np.asarray(eligible, dtype=bool)[: last + 1]
+    rank = d + 0.5 * da
     keys = np.flatnonzero(ok)
-    order = np.argsort(d[keys] + 0.5 * da[keys])
-    return [int(k) for k in keys[order][: params.max_candidates]]
+    out = [int(k) for k in keys[np.argsort(rank[keys])][: params.max_candidates]]
+    if second is not None and len(out) < params.max_candidates:
+        extra = np.flatnonzero(near & ~ok & np.asarray(second, dtype=bool)[: last + 1])
+        out += [int(k) for k in extra[np.argsort(rank[extra])][: params.max_candidates - len(out)]]
+    return out
 
 
 @dataclass(frozen=True)
 class Verification:
     """Verification of closure ``(i, j)``: ``measured`` relative pose of j in i's frame (3,),
-    whether it passed, why, and the ICP result."""
+    whether it passed, why, and the ICP result; once accepted, ``covariance`` (3, 3) to add
+    it with (j's frame, :func:`closure_covariance`) and ``weak`` the widened translation
+    direction (2,) of a partial closure (None otherwise)."""
 
     i: int
     j: int
@@ -179,6 +272,8 @@ class Verification:
     accepted: bool
     reason: str
     icp: IcpResult | None
+    covariance: FloatArray | None = None
+    weak: FloatArray | None = None
 
 
 class KeyframeStore:
@@ -209,12 +304,26 @@ class KeyframeStore:
         if scan is not None:
             self._scans[int(key)] = scan
 
-    def eligible(self, n: int) -> NDArray[np.bool_]:
-        """(n,) mask of keys with a usable keyframe (enough points, two-direction geometry)."""
+    def eligible(self, n: int, partial: bool = False) -> NDArray[np.bool_]:
+        """(n,) mask of keys with a usable keyframe: ≥ ``min_points`` and two-direction
+        geometry (``min_normal_spread``); with ``partial``, the second tier instead — keys
+        with a planar scan that fail that test but have ≥ ``partial_min_points`` (all False
+        when it is 0)."""
+        p = self.params
         m = np.zeros(n, dtype=bool)
         for k, c in self._clouds.items():
-            if k < n and len(c) >= self.params.min_points:
-                m[k] = self._spread[k] >= self.params.min_normal_spread
+            if k >= n:
+                continue
+            full = len(c) >= p.min_points and self._spread[k] >= p.min_normal_spread
+            if partial:  # only a planar scan's registration says which direction is open
+                m[k] = (
+                    not full
+                    and p.partial_min_points > 0
+                    and len(c) >= p.partial_min_points
+                    and k in self._scans
+                )
+            else:
+                m[k] = full
         return m
 
     def cloud(self, key: int) -> FloatArray:
@@ -242,7 +351,8 @@ class KeyframeStore:
         p = self.params
         ci, cj = self.cloud(i), self.cloud(j)
         g = as_pose(guess, "guess").reshape(3)
-        if len(ci) < p.min_points or len(cj) < p.min_points:
+        least = min(p.min_points, p.partial_min_points or p.min_points)
+        if len(ci) < least or len(cj) < least:
             return Verification(i, j, g, False, "too few keyframe points", None)
         if i in self._scans and j in self._scans:
             near = {m: q for m, q in (neighbours or {}).items() if m in self._scans and m != i}
@@ -260,7 +370,9 @@ class KeyframeStore:
                 target, tree = self._scans[i], self._scan_trees[i]
             pose, info, frac, rmse = register_scans(self._scans[j], target, g, target_tree=tree)
             res = IcpResult(pose, frac if info.any() else 0.0, rmse, 0, len(self._scans[j]))
+            information: FloatArray | None = info
         else:
+            information = None
             if i not in self._trees:
                 self._trees[i] = cKDTree(ci)
             res = icp_se2(cj, ci, g, target_tree=self._trees[i])
@@ -273,4 +385,8 @@ class KeyframeStore:
             return Verification(i, j, res.pose, False, f"rmse {res.rmse:.3f} > {p.max_rmse}", res)
         if math.hypot(corr[0], corr[1]) > p.max_correction_m or abs(corr[2]) > p.max_correction_rad:
             return Verification(i, j, res.pose, False, "ICP moved too far from the guess", res)
-        return Verification(i, j, res.pose, True, "verified", res)
+        cov, weak = closure_covariance(res.pose, information, p)
+        if weak is None:
+            return Verification(i, j, res.pose, True, "verified", res, cov)
+        reason = f"verified, partial: translation along ({weak[0]:.2f}, {weak[1]:.2f}) widened"
+        return Verification(i, j, res.pose, True, reason, res, cov, weak)

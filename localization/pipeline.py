@@ -275,6 +275,9 @@ class LoopConfig(_Section):
     sigma_xy: float = LoopClosureParams.sigma_xy
     sigma_theta: float = LoopClosureParams.sigma_theta
     submap: int = LoopClosureParams.submap
+    partial_ratio: float = LoopClosureParams.partial_ratio
+    partial_sigma: float = LoopClosureParams.partial_sigma
+    partial_min_points: int = LoopClosureParams.partial_min_points
     gnc: bool = True
     chain_guess: bool = True
     # χ²(3) at 95 %, not the graph's 99 %: the closure covariance (sigma_xy, sigma_theta) is
@@ -282,6 +285,21 @@ class LoopConfig(_Section):
     # 30 %-outlier run (docs/localization.md)
     gnc_inlier_chi2: float = Field(default=CHI2_3DOF_95, gt=0)
     gnc_every: int = 30
+
+    def __init__(self, **data: Any) -> None:
+        super().__init__(**data)
+        # value checks live in the component; run them now, not at the first Localizer
+        try:
+            _loop_params(self)
+        except LocalizationConfigError as exc:
+            raise LocalizationConfigError(f"LoopConfig: {exc}") from exc
+
+
+def _loop_params(loop: LoopConfig) -> LoopClosureParams:
+    d = loop.model_dump()
+    for k in ("enabled", "gnc", "gnc_inlier_chi2", "gnc_every", "chain_guess"):
+        d.pop(k)
+    return LoopClosureParams(**d)
 
 
 class FilterConfig(_Section):
@@ -408,10 +426,7 @@ def make_graph(config: LocalizerConfig, initial_pose: ArrayLike) -> PoseGraph:
 
 def make_loop_params(config: LocalizerConfig) -> LoopClosureParams:
     """Loop-closure search/verification parameters from the config."""
-    d = config.loop.model_dump()
-    for k in ("enabled", "gnc", "gnc_inlier_chi2", "gnc_every", "chain_guess"):
-        d.pop(k)
-    return LoopClosureParams(**d)
+    return _loop_params(config.loop)
 
 
 # ------------------------------------------------------------------------------------- front
@@ -652,7 +667,8 @@ class Localizer:
         assert self._graph is not None and self._keyframes is not None
         est = self._graph.estimate()
         eligible = self._keyframes.eligible(len(est))
-        if not eligible[k]:
+        second = self._keyframes.eligible(len(est), partial=True)
+        if not (eligible[k] or second[k]):
             return [], None
         events: list[LoopClosureEvent] = []
         correction: PoseCorrection | None = None
@@ -660,14 +676,16 @@ class Localizer:
         before = est.copy()
         w = self._loop_params.submap
         lp = self._loop_params
-        cands = [(j, se2_between(est[j], est[k])) for j in find_candidates(est, k, lp, eligible)]
+        cands = [
+            (j, se2_between(est[j], est[k])) for j in find_candidates(est, k, lp, eligible, second)
+        ]
         # a false closure can bend the estimate until the revisit's true closures are neither
         # candidates nor registered from its guess; the odometry chain is independent of
         # every closure (docs/localization.md, house 3009)
         chain = self._graph.odometry_chain() if self.config.loop.chain_guess else None
         if chain is not None:
             seen = {j for j, _ in cands}
-            for j in find_candidates(chain, k, lp, eligible):
+            for j in find_candidates(chain, k, lp, eligible, second):
                 g2 = se2_between(chain[j], chain[k])
                 if j not in seen and _differs(se2_between(est[j], est[k]), g2):
                     cands.append((j, g2))
@@ -688,7 +706,8 @@ class Localizer:
             if not ver.accepted:
                 events.append(LoopClosureEvent(j, k, False, ver.reason, None))
                 continue
-            dec = self._graph.add_loop_closure(j, k, ver.measured, self._loop_params.covariance())
+            assert ver.covariance is not None  # every accepted verification carries one
+            dec = self._graph.add_loop_closure(j, k, ver.measured, ver.covariance)
             events.append(LoopClosureEvent(j, k, True, ver.reason, dec))
             accepted |= dec.accepted
             # accepted or parked (a parked closure contradicts the current estimate): either

@@ -374,6 +374,19 @@ def run_localization_ate(
 #: ATE); with 2 none did in the 8 of them rerun, at the same clean ATE (docs/results).
 PLANAR_DRIFT_SCALE = 2.0
 
+#: ``actuation_only`` loop closures: keyframes that see one wall direction or few points are a
+#: second tier that fills the candidate slots the others leave, and a closure whose
+#: registration leaves one translation direction open is kept as a partial closure
+#: (``LoopClosureParams.partial_ratio``) — a turn in place facing one wall is where the bare
+#: command's heading errors enter (house 5006: 0.06 rad over steps 46–51, graph 0.526 →
+#: 0.079 m). Not on ``seed_noisy``: under its depth noise the extra keyframes' closures carry
+#: 1–2 cm / 0.01–0.02 rad errors, and on seed 5 the episodes worse than their own odometry
+#: went 2 → 5 (docs/localization.md).
+ACTUATION_LOOP_SETTING: dict[str, float] = {
+    "partial_min_points": 60,
+    "partial_ratio": 0.05,
+}
+
 
 def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     """The Localizer settings the experiment uses (chosen on seed-0 episodes, see
@@ -384,13 +397,15 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     odometer calibration is on; ``actuation_only`` reports the bare command while LoCoBot
     actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
-    and is off. Both use :data:`PLANAR_DRIFT_SCALE`."""
+    and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`.
+    Both use :data:`PLANAR_DRIFT_SCALE`."""
     if preset == "actuation_only":
         return LocalizerConfig(
             icp={"backend": "planar"},
             planar=PLANAR_SETTING,
             calibration={"enabled": False},
             graph={"drift_scale": PLANAR_DRIFT_SCALE},
+            loop=ACTUATION_LOOP_SETTING,
             noise={
                 "prior_xy": 0.05,
                 "prior_xy_per_m": 0.10,

@@ -190,8 +190,10 @@ class LocalizationConfig(_Section):
     #: The default is the accuracy-first setting measured in docs/results/localization.md:
     #: planar point-to-line odometry with the correlative search, with the online odometer
     #: calibration (right for an exact or a biased odometer such as the simulator's
-    #: ``none`` / ``seed_noisy``; switch it off for bare commanded motion,
-    #: ``{"calibration": {"enabled": False}}``). ``{}`` = the library defaults (KISS-ICP).
+    #: ``none`` / ``seed_noisy``; for bare commanded motion switch it off and take the partial
+    #: loop closures measured for it, ``{"calibration": {"enabled": False}, "loop":
+    #: evaluation.experiments.localization_ate.ACTUATION_LOOP_SETTING}``). ``{}`` = the
+    #: library defaults (KISS-ICP).
     options: dict[str, dict[str, Any]] = Field(default_factory=_default_localization_options)
 
     @field_validator("mode", mode="before")

@@ -103,7 +103,11 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     from localization.trajectory import ate
 
     rec = record_episode("actuation_only", 3009, 500, 128)
-    base = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    current = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    # without the partial closures, which changed the estimate the false closure meets
+    d = current.model_dump()
+    d["loop"] = {**d["loop"], "partial_min_points": 0, "partial_ratio": 0.0}
+    base = LocalizerConfig(**d)
     odo = make_odometry(base, rec.camera)
     steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(501)]
     gt = rec.poses
@@ -114,14 +118,17 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     assert np.hypot(err[0], err[1]) > 0.9 and abs(err[2]) > 0.6
     cov = np.diag([base.loop.sigma_xy**2, base.loop.sigma_xy**2, base.loop.sigma_theta**2])
 
-    def run(config: LocalizerConfig, inject: bool) -> tuple[float, bool | None]:
+    def run(
+        config: LocalizerConfig, inject: bool, admitted: bool = True
+    ) -> tuple[float, bool | None]:
         loc = Localizer(config, rec.camera, gt[0])
         fid = None
         for k in range(501):
             loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
             if inject and k == 430:
                 dec, _ = loc.add_loop_closure(128, 430, z_false, cov)
-                assert dec.accepted  # the gates cannot tell it from a true closure here
+                # without partial closures the gates cannot tell it from a true closure here
+                assert dec.accepted == admitted, dec.reason
                 fid = dec.closure_id
         loc.verify_loop_closures()
         assert loc.graph is not None
@@ -136,6 +143,11 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     d["loop"]["chain_guess"] = False
     old, old_kept = run(LocalizerConfig(**d), inject=True)
     assert old_kept and old > 3 * clean, (clean, old)
+    # the current setting: its partial closures hold the estimate, the χ² gate parks the
+    # false closure on arrival, and the batch check leaves it out
+    now_clean, _ = run(current, inject=False)
+    now_false, now_kept = run(current, inject=True, admitted=False)
+    assert now_kept is False and now_false <= 1.2 * now_clean, (now_clean, now_false)
 
 
 @pytest.mark.slow
@@ -185,3 +197,62 @@ def test_an_ambiguous_turn_stays_uncertain_until_a_closure_resolves_it() -> None
     assert any(abs(float(dr[2]) + float(err[2])) < 0.02 for dr, _ in s.health.rivals)
     assert np.sqrt(s.covariance[2, 2]) > 0.3 > 10 * np.sqrt(without[145].covariance[2, 2])
     assert graph_off > 1.0 and graph_on < 0.2, (graph_on, graph_off)
+
+
+@pytest.mark.slow
+def test_partial_closures_recover_the_heading_of_a_turn_facing_one_wall() -> None:
+    """House 5006 (``actuation_only``): a turn in place facing one wall (steps 46–51) picks up
+    0.06 rad of heading error that no well-spread keyframe sees again; every later pose
+    inherits it. Keyframes of that wall become eligible, their closures are kept as partial
+    ones (the along-wall translation widened), and the graph takes the heading back."""
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments.localization_ate import (
+        ACTUATION_LOOP_SETTING,
+        _with_mode,
+        default_experiment_config,
+        make_odometry,
+        record_episode,
+    )
+    from localization import Localizer, LocalizerConfig
+    from localization.geometry import se2_between, wrap_angle
+    from localization.trajectory import ate
+
+    rec = record_episode("actuation_only", 5006, 500, 128)
+    gt = rec.poses
+    base = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    assert base.loop.partial_ratio == ACTUATION_LOOP_SETTING["partial_ratio"] > 0
+    d = base.model_dump()
+    d["loop"] = {
+        **d["loop"],
+        **{k: getattr(LocalizerConfig().loop, k) for k in ACTUATION_LOOP_SETTING},
+    }
+    off = LocalizerConfig(**d)
+    assert off.loop.partial_ratio == 0
+    odo = make_odometry(base, rec.camera)  # the loop settings do not touch the odometry
+    steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(501)]
+    turn = sum(
+        float(wrap_angle(s.delta[2] - se2_between(gt[k - 1], gt[k])[2]))
+        for k, s in enumerate(steps[46:52], start=46)
+    )
+    assert turn > 0.05  # the heading error the rest of the run inherits
+
+    def run(config: LocalizerConfig) -> Localizer:
+        loc = Localizer(config, rec.camera, gt[0])
+        for k in range(501):
+            loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
+        loc.verify_loop_closures()
+        return loc
+
+    on, without = run(base), run(off)
+    graph_on, graph_off = ate(on.trajectory(), gt).rmse, ate(without.trajectory(), gt).rmse
+    assert graph_off > 0.4 and graph_on < 0.15, (graph_on, graph_off)
+    assert on.graph is not None
+    active = [c for c in on.graph.loop_closures if c.active]
+    plain = LocalizerConfig().loop
+    partial = [c for c in active if np.trace(c.covariance[:2, :2]) > 2 * plain.sigma_xy**2 + 1]
+    assert partial
+    # a partial closure is off along its widened direction, never across it
+    for c in active:
+        e = se2_between(c.measured, se2_between(gt[c.i], gt[c.j]))
+        e[2] = float(wrap_angle(e[2]))
+        assert e @ np.linalg.solve(c.covariance, e) < 16.27, (c.i, c.j, e)
