@@ -7,7 +7,8 @@ keyframe cloud against the candidate's, starting from the graph's relative guess
 small SE(2) point-to-point ICP (:func:`icp_se2`, scipy ``cKDTree``): correspondences in 3-D,
 rigid motion about the vertical axis (closed-form 2-D Kabsch on x, y), a shrinking
 correspondence gate. It is accepted when the inlier fraction (fitness) and inlier RMSE pass
-thresholds and both clouds constrain two horizontal directions.
+thresholds; candidates come from keyframes that constrain two horizontal directions (the
+eligibility masks of :class:`KeyframeStore`), or from the second tier below.
 
 Partial closures (``partial_ratio`` > 0, planar scans only): a pair of scans that sees one
 wall direction (a corridor, a wall close ahead) fixes the heading and the translation across
@@ -16,7 +17,7 @@ guess's drift comes back as a measurement. Measured on ten of the localisation
 experiment's houses with the keyframe thresholds relaxed: all 41 verified closures more than
 10 cm from the truth had their whole error along the weak direction of the registration's
 information (at most 2 cm across it, heading within 0.06 rad). Such a closure is still
-kept, with the covariance along that direction widened to ``partial_sigma``, so it corrects
+kept, with ``partial_sigma²`` added to its variance along that direction, so it corrects
 the heading — the error that turns into position drift — without asserting the translation
 it cannot see. Keyframes that see one wall direction are then worth a second tier
 (``partial_min_points``), which fills only the candidate slots that well-spread keyframes
@@ -132,8 +133,9 @@ class LoopClosureParams:
     :func:`weak_direction`) is kept with ``partial_sigma`` (m) along that direction
     (0 = off, the closure is kept with the plain covariance). ``partial_min_points`` > 0
     adds a second tier of keyframes: those that fail ``min_points`` / ``min_normal_spread``
-    (one wall direction, few points) but have at least this many points; they fill only the
-    candidate slots the first tier leaves (:func:`find_candidates`)."""
+    (one wall direction, few points) but have at least this many points (at most
+    ``min_points``) and a planar scan; they fill only the candidate slots the first tier
+    leaves (:func:`find_candidates`)."""
 
     min_gap: int = 20
     radius: float = 1.5
@@ -167,14 +169,20 @@ class LoopClosureParams:
             raise LocalizationConfigError(
                 f"partial_min_points must be >= 0, got {self.partial_min_points}"
             )
+        if self.partial_min_points > self.min_points:
+            raise LocalizationConfigError(
+                f"partial_min_points ({self.partial_min_points}) must not exceed min_points "
+                f"({self.min_points})"
+            )
         if self.partial_min_points > 0 and self.partial_ratio == 0:
             raise LocalizationConfigError(
                 "partial_min_points > 0 needs partial_ratio > 0: second-tier keyframes "
                 "leave a direction open, and only partial closures widen it"
             )
-        if not (0.0 <= self.partial_ratio < 1.0 and self.partial_sigma > 0):
+        sigma_ok = math.isfinite(self.partial_sigma) and self.partial_sigma > 0
+        if not (0.0 <= self.partial_ratio < 1.0 and sigma_ok):
             raise LocalizationConfigError(
-                f"0 <= partial_ratio < 1 and partial_sigma > 0 needed, got "
+                f"0 <= partial_ratio < 1 and a finite partial_sigma > 0 needed, got "
                 f"{self.partial_ratio}, {self.partial_sigma}"
             )
 
@@ -352,9 +360,11 @@ class KeyframeStore:
         ci, cj = self.cloud(i), self.cloud(j)
         g = as_pose(guess, "guess").reshape(3)
         least = min(p.min_points, p.partial_min_points or p.min_points)
-        if len(ci) < least or len(cj) < least:
+        scans = i in self._scans and j in self._scans
+        # below min_points only a scan registration says which direction is open
+        if min(len(ci), len(cj)) < (least if scans else p.min_points):
             return Verification(i, j, g, False, "too few keyframe points", None)
-        if i in self._scans and j in self._scans:
+        if scans:
             near = {m: q for m, q in (neighbours or {}).items() if m in self._scans and m != i}
             if near:
                 keys = [i, *near]

@@ -251,8 +251,14 @@ def test_partial_closures_recover_the_heading_of_a_turn_facing_one_wall() -> Non
     plain = LocalizerConfig().loop
     partial = [c for c in active if np.trace(c.covariance[:2, :2]) > 2 * plain.sigma_xy**2 + 1]
     assert partial
-    # a partial closure is off along its widened direction, never across it
+    # no closure is off by more than its covariance says; a partial one is off along its
+    # widened direction, never across it nor in heading
     for c in active:
         e = se2_between(c.measured, se2_between(gt[c.i], gt[c.j]))
         e[2] = float(wrap_angle(e[2]))
         assert e @ np.linalg.solve(c.covariance, e) < 16.27, (c.i, c.j, e)
+    for c in partial:
+        e = se2_between(c.measured, se2_between(gt[c.i], gt[c.j]))
+        _, vec = np.linalg.eigh(c.covariance[:2, :2])
+        across = vec[:, 0]  # the direction the closure keeps its plain σ in
+        assert abs(across @ e[:2]) < 0.05 and abs(float(wrap_angle(e[2]))) < 0.03, (c.i, c.j, e)

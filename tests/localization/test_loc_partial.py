@@ -78,7 +78,12 @@ def test_closure_covariance_widens_only_a_weak_direction() -> None:
         cov, weak = closure_covariance(np.zeros(3), i, p)
         np.testing.assert_array_equal(cov, base)
         assert weak is None
-    for bad in ({"partial_ratio": -0.1}, {"partial_ratio": 1.0}, {"partial_sigma": 0.0}):
+    for bad in (
+        {"partial_ratio": -0.1},
+        {"partial_ratio": 1.0},
+        {"partial_sigma": 0.0},
+        {"partial_sigma": float("inf")},
+    ):
         with pytest.raises(LocalizationConfigError, match="partial"):
             LoopClosureParams(**bad)  # type: ignore[arg-type]
     with pytest.raises(LocalizationConfigError, match="partial"):
@@ -173,10 +178,10 @@ def test_second_tier_keyframes_only_fill_free_candidate_slots() -> None:
     assert find_candidates(est, 39, p, first) == [5, 2]
     # the nearest second-tier key takes the one free slot; it never displaces 5 or 2
     assert find_candidates(est, 39, p, first, second) == [5, 2, 29]
+    # a key in both masks is ranked with the first tier only, and never listed twice
+    second[5] = True
+    assert find_candidates(est, 39, p, first, second) == [5, 2, 29]
     first[[8, 11]] = True
-    assert find_candidates(est, 39, p, first, second) == [11, 8, 5]
-    # a key in both masks is ranked with the first tier only
-    second[11] = True
     assert find_candidates(est, 39, p, first, second) == [11, 8, 5]
 
 
@@ -204,3 +209,12 @@ def test_keyframe_tiers_follow_points_spread_and_scans() -> None:
         LoopClosureParams(partial_min_points=-1)
     with pytest.raises(LocalizationConfigError, match="needs partial_ratio"):
         LoopClosureParams(partial_min_points=60)
+    with pytest.raises(LocalizationConfigError, match="must not exceed min_points"):
+        LoopClosureParams(partial_min_points=500, partial_ratio=0.05)
+    # below min_points a pair is verified only by scan registration (which knows what it
+    # leaves open); without scans it is turned away
+    bare = KeyframeStore(p)
+    bare.add(0, cloud(60), 0.3)
+    bare.add(1, cloud(60), 0.3)
+    ver = bare.verify(0, 1, np.zeros(3))
+    assert not ver.accepted and ver.reason == "too few keyframe points"
