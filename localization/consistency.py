@@ -35,6 +35,8 @@ FloatArray = NDArray[np.float64]
 CHI2_3DOF_99 = 11.345
 #: χ² quantile, 3 degrees of freedom, 95 %.
 CHI2_3DOF_95 = 7.815
+#: χ² quantile, 3 degrees of freedom, 99.9 %.
+CHI2_3DOF_999 = 16.266
 
 
 def _wrap(a: FloatArray) -> FloatArray:

@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from localization.consistency import (
     CHI2_3DOF_99,
+    CHI2_3DOF_999,
     chain_poses,
     max_consistent_set,
     pairwise_consistency,
@@ -55,9 +56,6 @@ from localization.geometry import as_covariance, as_pose
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-
-#: χ² quantile, 3 degrees of freedom, 99.9 %.
-CHI2_3DOF_999 = 16.266
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,14 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from localization.errors import LocalizationConfigError, LoopClosureError
-from localization.geometry import as_pose, se2_between, se2_compose, voxel_downsample, wrap_angle
+from localization.geometry import (
+    as_pose,
+    se2_between,
+    se2_compose,
+    se2_rotation_jacobian,
+    voxel_downsample,
+    wrap_angle,
+)
 from localization.planar import Scan2D, merge_scans, register_scans
 
 FloatArray = NDArray[np.float64]
@@ -205,8 +212,7 @@ def weak_direction(pose: ArrayLike, information: ArrayLike) -> tuple[FloatArray,
     info = np.asarray(information, dtype=np.float64)
     if info.shape != (3, 3) or not np.all(np.isfinite(info)):
         raise LoopClosureError(f"information must be a finite (3, 3) matrix, got {info.shape}")
-    c, s = math.cos(z[2]), math.sin(z[2])
-    r3 = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    r3 = se2_rotation_jacobian(z)
     local = r3.T @ info @ r3
     tt = local[:2, :2]
     if local[2, 2] > 0:
@@ -244,7 +250,7 @@ def find_candidates(
     pose ``query``, nearest first, at most ``max_candidates``. ``eligible`` (N,) bool masks
     keys that may be used (e.g. those with a keyframe); ``second`` (N,) bool masks keys that
     only fill the slots the eligible ones leave (the partial tier of
-    :meth:`KeyframeStore.eligible`), so a poorer keyframe nearby never displaces a good one."""
+    :meth:`KeyframeStore.tiers`), so a poorer keyframe nearby never displaces a good one."""
     est = as_pose(estimate, "estimate").reshape(-1, 3)
     if not 0 <= query < len(est):
         raise LoopClosureError(f"query key {query} outside 0..{len(est) - 1}")
@@ -312,27 +318,22 @@ class KeyframeStore:
         if scan is not None:
             self._scans[int(key)] = scan
 
-    def eligible(self, n: int, partial: bool = False) -> NDArray[np.bool_]:
-        """(n,) mask of keys with a usable keyframe: ≥ ``min_points`` and two-direction
-        geometry (``min_normal_spread``); with ``partial``, the second tier instead — keys
-        with a planar scan that fail that test but have ≥ ``partial_min_points`` (all False
-        when it is 0)."""
+    def tiers(self, n: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Two (n,) masks in one pass over the keyframes: the first tier — keys with a usable
+        keyframe, ≥ ``min_points`` and two-direction geometry (``min_normal_spread``) — and
+        the second — keys with a planar scan that fail that test but have ≥
+        ``partial_min_points`` (all False when it is 0)."""
         p = self.params
-        m = np.zeros(n, dtype=bool)
+        first = np.zeros(n, dtype=bool)
+        second = np.zeros(n, dtype=bool)
         for k, c in self._clouds.items():
             if k >= n:
                 continue
-            full = len(c) >= p.min_points and self._spread[k] >= p.min_normal_spread
-            if partial:  # only a planar scan's registration says which direction is open
-                m[k] = (
-                    not full
-                    and p.partial_min_points > 0
-                    and len(c) >= p.partial_min_points
-                    and k in self._scans
-                )
-            else:
-                m[k] = full
-        return m
+            if len(c) >= p.min_points and self._spread[k] >= p.min_normal_spread:
+                first[k] = True
+            else:  # only a planar scan's registration says which direction is open
+                second[k] = 0 < p.partial_min_points <= len(c) and k in self._scans
+        return first, second
 
     def cloud(self, key: int) -> FloatArray:
         """The stored cloud of ``key``; :class:`LoopClosureError` if none."""
@@ -359,7 +360,7 @@ class KeyframeStore:
         p = self.params
         ci, cj = self.cloud(i), self.cloud(j)
         g = as_pose(guess, "guess").reshape(3)
-        least = min(p.min_points, p.partial_min_points or p.min_points)
+        least = p.partial_min_points or p.min_points  # validated <= min_points
         scans = i in self._scans and j in self._scans
         # below min_points only a scan registration says which direction is open
         if min(len(ci), len(cj)) < (least if scans else p.min_points):

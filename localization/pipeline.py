@@ -666,8 +666,7 @@ class Localizer:
     def _close_loops(self, k: int) -> tuple[list[LoopClosureEvent], PoseCorrection | None]:
         assert self._graph is not None and self._keyframes is not None
         est = self._graph.estimate()
-        eligible = self._keyframes.eligible(len(est))
-        second = self._keyframes.eligible(len(est), partial=True)
+        eligible, second = self._keyframes.tiers(len(est))
         if not (eligible[k] or second[k]):
             return [], None
         events: list[LoopClosureEvent] = []

@@ -70,6 +70,7 @@ from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
 from localization.calibration import CalibrationParams, OdometerCalibration
+from localization.consistency import CHI2_3DOF_999
 from localization.errors import DepthError, LocalizationConfigError
 from localization.geometry import (
     CameraModel,
@@ -99,7 +100,7 @@ FloatArray = NDArray[np.float64]
 
 #: A rival minimum is a separate basin when its offset's squared Mahalanobis distance under
 #: the step's covariance exceeds this (χ²(3) at 99.9 %, the pose graph's closure gate).
-RIVAL_CHI2 = 16.266
+RIVAL_CHI2 = CHI2_3DOF_999
 
 
 @dataclass(frozen=True)

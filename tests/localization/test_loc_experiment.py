@@ -2,8 +2,19 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pytest
+
+from localization import Localizer, LocalizerConfig
+from localization.geometry import se2_between, wrap_angle
+from localization.odometry import OdometryStep
+from localization.trajectory import ate
+
+if TYPE_CHECKING:
+    from evaluation.experiments.localization_ate import Recording
 
 
 def test_tiny_localization_ate_run() -> None:
@@ -84,6 +95,45 @@ def test_before_settings_switch_the_new_checks_off() -> None:
     assert res.settings["config"]["seed_noisy"]["graph"]["pcm_chi2"] is None
 
 
+def _recorded(house: int) -> tuple[Recording, LocalizerConfig]:
+    """The recorded ``actuation_only`` episode of ``house`` (500 steps, 128² depth) and the
+    experiment's configuration of it in ``pose_graph`` mode."""
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments.localization_ate import (
+        _with_mode,
+        default_experiment_config,
+        record_episode,
+    )
+
+    config = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    return record_episode("actuation_only", house, 500, 128), config
+
+
+def _odometry(config: LocalizerConfig, rec: Recording) -> list[OdometryStep]:
+    """Every odometry step of ``rec`` with ``config``'s backend."""
+    from evaluation.experiments.localization_ate import make_odometry
+
+    odo = make_odometry(config, rec.camera)
+    return [odo.step(d, rec.odometry[k] if k else np.zeros(3)) for k, d in enumerate(rec.depth)]
+
+
+def _replay(
+    config: LocalizerConfig,
+    rec: Recording,
+    steps: list[OdometryStep],
+    after_step: Callable[[int, Localizer], None] | None = None,
+) -> Localizer:
+    """The localiser fed ``steps`` (``after_step(k, localizer)`` after each), then the batch
+    check, as the experiment runs it."""
+    loc = Localizer(config, rec.camera, rec.poses[0])
+    for k, step in enumerate(steps):
+        loc.step_odometry(step, rec.odometry[k] if k else np.zeros(3))
+        if after_step is not None:
+            after_step(k, loc)
+    loc.verify_loop_closures()
+    return loc
+
+
 @pytest.mark.slow
 def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     """Held-out house 3009 (``actuation_only``): a false closure 128 → 430 arrives before any
@@ -91,25 +141,12 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     true closures of the revisit are no longer found from it. Candidates and guesses from
     the odometry chain find them again; the gate turns them away against the bent estimate,
     they wait in the parked pool, and the batch check prefers them to the false one."""
-    pytest.importorskip("semreg.sim")
-    from evaluation.experiments.localization_ate import (
-        _with_mode,
-        default_experiment_config,
-        make_odometry,
-        record_episode,
-    )
-    from localization import Localizer, LocalizerConfig
-    from localization.geometry import se2_between
-    from localization.trajectory import ate
-
-    rec = record_episode("actuation_only", 3009, 500, 128)
-    current = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    rec, current = _recorded(3009)
     # without the partial closures, which changed the estimate the false closure meets
     d = current.model_dump()
     d["loop"] = {**d["loop"], "partial_min_points": 0, "partial_ratio": 0.0}
     base = LocalizerConfig(**d)
-    odo = make_odometry(base, rec.camera)
-    steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(501)]
+    steps = _odometry(base, rec)
     gt = rec.poses
     # the 30 % run's draw in that episode (run_episode, seed 3, episode 9): 0.93 m / 0.65 rad
     # from the true relative pose
@@ -121,18 +158,18 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     def run(
         config: LocalizerConfig, inject: bool, admitted: bool = True
     ) -> tuple[float, bool | None]:
-        loc = Localizer(config, rec.camera, gt[0])
-        fid = None
-        for k in range(501):
-            loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
+        fid: list[int | None] = []
+
+        def add_false(k: int, loc: Localizer) -> None:
             if inject and k == 430:
                 dec, _ = loc.add_loop_closure(128, 430, z_false, cov)
                 # without partial closures the gates cannot tell it from a true closure here
                 assert dec.accepted == admitted, dec.reason
-                fid = dec.closure_id
-        loc.verify_loop_closures()
+                fid.append(dec.closure_id)
+
+        loc = _replay(config, rec, steps, add_false)
         assert loc.graph is not None
-        kept = None if fid is None else loc.graph.loop_closures[fid].active
+        kept = None if not fid or fid[0] is None else loc.graph.loop_closures[fid[0]].active
         return ate(loc.trajectory(), gt).rmse, kept
 
     clean, _ = run(base, inject=False)
@@ -157,34 +194,16 @@ def test_an_ambiguous_turn_stays_uncertain_until_a_closure_resolves_it() -> None
     basin is 0.35 rad wrong. The alignment from the prior finds the true one as a rival,
     the step's covariance covers it, and the revisit's closures then correct the heading
     instead of being gated out. The estimate of every step is the same with and without."""
-    pytest.importorskip("semreg.sim")
-    from evaluation.experiments.localization_ate import (
-        _with_mode,
-        default_experiment_config,
-        make_odometry,
-        record_episode,
-    )
-    from localization import Localizer, LocalizerConfig
-    from localization.geometry import se2_between
-    from localization.odometry import OdometryStep
-    from localization.trajectory import ate
-
-    rec = record_episode("actuation_only", 2009, 500, 128)
+    rec, base = _recorded(2009)
     gt = rec.poses
-    base = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
     assert base.planar.prior_start and base.planar.ambiguity_ratio > 0
     d = base.model_dump()
     d["planar"]["ambiguity_ratio"] = 0.0
     off = LocalizerConfig(**d)
 
     def run(config: LocalizerConfig) -> tuple[list[OdometryStep], float]:
-        odo = make_odometry(config, rec.camera)
-        steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(501)]
-        loc = Localizer(config, rec.camera, gt[0])
-        for k in range(501):
-            loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
-        loc.verify_loop_closures()
-        return steps, ate(loc.trajectory(), gt).rmse
+        steps = _odometry(config, rec)
+        return steps, ate(_replay(config, rec, steps).trajectory(), gt).rmse
 
     with_rivals, graph_on = run(base)
     without, graph_off = run(off)
@@ -205,21 +224,10 @@ def test_partial_closures_recover_the_heading_of_a_turn_facing_one_wall() -> Non
     0.06 rad of heading error that no well-spread keyframe sees again; every later pose
     inherits it. Keyframes of that wall become eligible, their closures are kept as partial
     ones (the along-wall translation widened), and the graph takes the heading back."""
-    pytest.importorskip("semreg.sim")
-    from evaluation.experiments.localization_ate import (
-        ACTUATION_LOOP_SETTING,
-        _with_mode,
-        default_experiment_config,
-        make_odometry,
-        record_episode,
-    )
-    from localization import Localizer, LocalizerConfig
-    from localization.geometry import se2_between, wrap_angle
-    from localization.trajectory import ate
+    from evaluation.experiments.localization_ate import ACTUATION_LOOP_SETTING
 
-    rec = record_episode("actuation_only", 5006, 500, 128)
+    rec, base = _recorded(5006)
     gt = rec.poses
-    base = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
     assert base.loop.partial_ratio == ACTUATION_LOOP_SETTING["partial_ratio"] > 0
     d = base.model_dump()
     d["loop"] = {
@@ -228,22 +236,14 @@ def test_partial_closures_recover_the_heading_of_a_turn_facing_one_wall() -> Non
     }
     off = LocalizerConfig(**d)
     assert off.loop.partial_ratio == 0
-    odo = make_odometry(base, rec.camera)  # the loop settings do not touch the odometry
-    steps = [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(501)]
+    steps = _odometry(base, rec)  # the loop settings do not touch the odometry
     turn = sum(
         float(wrap_angle(s.delta[2] - se2_between(gt[k - 1], gt[k])[2]))
         for k, s in enumerate(steps[46:52], start=46)
     )
     assert turn > 0.05  # the heading error the rest of the run inherits
 
-    def run(config: LocalizerConfig) -> Localizer:
-        loc = Localizer(config, rec.camera, gt[0])
-        for k in range(501):
-            loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
-        loc.verify_loop_closures()
-        return loc
-
-    on, without = run(base), run(off)
+    on, without = _replay(base, rec, steps), _replay(off, rec, steps)
     graph_on, graph_off = ate(on.trajectory(), gt).rmse, ate(without.trajectory(), gt).rmse
     assert graph_off > 0.4 and graph_on < 0.15, (graph_on, graph_off)
     assert on.graph is not None

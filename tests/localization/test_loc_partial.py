@@ -201,10 +201,10 @@ def test_keyframe_tiers_follow_points_spread_and_scans() -> None:
     store.add(2, cloud(60), 0.3, scan)  # few points: second tier
     store.add(3, cloud(10), 0.3, scan)  # too few for either
     store.add(4, cloud(400), 0.0)  # no planar scan: no registration information, no tier
-    full, second = store.eligible(6), store.eligible(6, partial=True)
+    full, second = store.tiers(6)
     assert full.tolist() == [True, False, False, False, False, False]
     assert second.tolist() == [False, True, True, False, False, False]
-    assert not KeyframeStore(LoopClosureParams()).eligible(3, partial=True).any()
+    assert not KeyframeStore(LoopClosureParams()).tiers(3)[1].any()
     with pytest.raises(LocalizationConfigError, match="partial_min_points"):
         LoopClosureParams(partial_min_points=-1)
     with pytest.raises(LocalizationConfigError, match="needs partial_ratio"):
