@@ -300,5 +300,13 @@ def voxel_downsample(points: ArrayLike, voxel: float) -> NDArray[np.float64]:
     if voxel <= 0 or len(p) == 0:
         return p
     keys = np.floor(p / voxel).astype(np.int64)
-    _, idx = np.unique(keys, axis=0, return_index=True)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) < 2.0**62:
+        # one int64 per voxel: a 1-D unique is several times faster than unique rows, and
+        # both keep the first point of each voxel (stable sort), so the result is the same
+        lin = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        _, idx = np.unique(lin, return_index=True)
+    else:
+        _, idx = np.unique(keys, axis=0, return_index=True)
     return p[np.sort(idx)]

@@ -339,14 +339,23 @@ class PlanarScanOdometry:
         self._map = (m.points, m.normals, cKDTree(m.points)) if len(m) else None
 
     def _truncated_cost(self, pose: FloatArray, pts: FloatArray) -> float:
+        return self._truncated_costs([pose], pts)[0]
+
+    def _truncated_costs(self, poses: list[FloatArray], pts: FloatArray) -> list[float]:
+        """Sum of point-to-line residuals² capped at 5 cm of ``pts`` (N, 2) placed at each
+        pose (3,) against the local map; one k-d tree query for all the poses."""
         assert self._map is not None
         mp, mn, tree = self._map
-        w = pts @ _rot(float(pose[2])).T + pose[:2]
+        ws = [pts @ _rot(float(pose[2])).T + pose[:2] for pose in poses]
         cap = 0.05
-        d, i = tree.query(w, distance_upper_bound=2 * cap)
-        ok = np.isfinite(d)
-        r = np.einsum("ij,ij->i", mn[i[ok]], w[ok] - mp[i[ok]])
-        return float(np.sum(np.minimum(r**2, cap**2)) + (~ok).sum() * cap**2)
+        d, i = tree.query(np.concatenate(ws), distance_upper_bound=2 * cap)
+        out = []
+        for k, w in enumerate(ws):
+            dk, ik = d[k * len(pts) : (k + 1) * len(pts)], i[k * len(pts) : (k + 1) * len(pts)]
+            ok = np.isfinite(dk)
+            r = np.einsum("ij,ij->i", mn[ik[ok]], w[ok] - mp[ik[ok]])
+            out.append(float(np.sum(np.minimum(r**2, cap**2)) + (~ok).sum() * cap**2))
+        return out
 
     def _correlative_seed(
         self, scan: Scan2D, prior_pose: FloatArray, prior_cov: FloatArray
@@ -432,9 +441,9 @@ class PlanarScanOdometry:
                 offs = np.arange(-span, span + 1e-12, pp.heading_step)
                 offs = offs - offs[np.argmin(np.abs(offs))]  # keep 0 on the grid
                 sub = scan.points[::2]
-                costs = [
-                    self._truncated_cost(prior_pose + np.array([0.0, 0.0, o]), sub) for o in offs
-                ]
+                costs = self._truncated_costs(
+                    [prior_pose + np.array([0.0, 0.0, o]) for o in offs], sub
+                )
                 start = prior_pose + np.array([0.0, 0.0, offs[int(np.argmin(costs))]])
             est, info, frac = self._align(scan, start, prior_pose, prior_info)
             seeds = []
@@ -678,11 +687,15 @@ def correlative_search(
     dist = np.minimum(distance_transform_edt(grid) * cell, cap)
     cost_grid = dist * dist
     ox, oy = np.meshgrid(dxy, dxy, indexing="ij")
-    ox, oy = ox.ravel(), oy.ravel()  # (T,)
-    ix = np.floor((rx[:, None, :] + ox[None, :, None] - lo[0]) / cell).astype(np.int64)
-    iy = np.floor((ry[:, None, :] + oy[None, :, None] - lo[1]) / cell).astype(np.int64)
+    ox, oy = ox.ravel(), oy.ravel()  # (T,) = (D·D,), x offset major
+    # the cell row depends only on the x offset and the column only on the y offset, so they
+    # are computed per (heading, offset, point) on D offsets, not D² (same values), and
+    # combined into one flat index: (H, D, D, N) → (H, T, N)
+    ix = np.floor((rx[:, None, :] + dxy[None, :, None] - lo[0]) / cell).astype(np.int64)
+    iy = np.floor((ry[:, None, :] + dxy[None, :, None] - lo[1]) / cell).astype(np.int64)
+    flat = (ix * shape[1])[:, :, None, :] + iy[:, None, :, :]
     # every index is inside the grid by construction (reach covers the offsets)
-    costs = cost_grid[ix, iy].mean(axis=2)  # (H, T)
+    costs = cost_grid.ravel()[flat.reshape(len(th), len(ox), -1)].mean(axis=2)  # (H, T)
     h, t = np.unravel_index(int(np.argmin(costs)), costs.shape)
     at_center = float(costs[nth, len(ox) // 2])
     best = np.array([c[0] + ox[t], c[1] + oy[t], float(wrap_angle(th[h]))])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import Episode
+from scipy.spatial import cKDTree
 
 from localization import Localizer, LocalizerConfig
 from localization.errors import DepthError, LocalizationConfigError, PoseError
@@ -292,6 +293,79 @@ def test_correlative_search_finds_a_far_offset() -> None:
     near, _, _ = correlative_search(scan, m, center, (0.08, 0.06), (0.04, 0.03), 0.1)
     assert np.all(np.abs(near[:2] - center[:2]) <= 0.08 + 1e-9)
     assert abs(near[2] - center[2]) <= 0.06 + 1e-9
+
+
+def _correlative_direct(
+    points: np.ndarray,
+    m: np.ndarray,
+    c: np.ndarray,
+    span: tuple[float, float],
+    step: tuple[float, float],
+    cap: float,
+) -> tuple[np.ndarray, float, float]:
+    """The search with every (heading, x offset, y offset) cell looked up on its own."""
+    from scipy.ndimage import distance_transform_edt
+
+    cell = 0.5 * step[0]
+    nth, nxy = int(np.floor(span[1] / step[1] + 1e-9)), int(np.floor(span[0] / step[0] + 1e-9))
+    th = c[2] + np.arange(-nth, nth + 1) * step[1]
+    dxy = np.arange(-nxy, nxy + 1) * step[0]
+    rx = np.cos(th)[:, None] * points[:, 0] - np.sin(th)[:, None] * points[:, 1] + c[0]
+    ry = np.sin(th)[:, None] * points[:, 0] + np.cos(th)[:, None] * points[:, 1] + c[1]
+    reach = dxy[-1] + cap
+    lo = np.array([rx.min() - reach, ry.min() - reach])
+    shape = np.ceil((np.array([rx.max() + reach, ry.max() + reach]) - lo) / cell).astype(int) + 1
+    grid = np.ones(tuple(shape), dtype=bool)
+    inside = np.all((m >= lo) & (m <= lo + (shape - 1) * cell + 1e-9), axis=1)
+    mk = np.floor((m[inside] - lo) / cell).astype(int)
+    grid[mk[:, 0], mk[:, 1]] = False
+    g = np.minimum(distance_transform_edt(grid) * cell, cap) ** 2
+    best, best_cost, centre_cost = c.copy(), np.inf, np.nan
+    for h in range(len(th)):
+        for a, ox in enumerate(dxy):
+            for b, oy in enumerate(dxy):
+                ix = np.floor((rx[h] + ox - lo[0]) / cell).astype(int)
+                iy = np.floor((ry[h] + oy - lo[1]) / cell).astype(int)
+                cost = float(g[ix, iy].mean())
+                if h == nth and a == nxy and b == nxy:
+                    centre_cost = cost
+                if cost < best_cost:
+                    best, best_cost = np.array([c[0] + ox, c[1] + oy, th[h]]), cost
+    return best, best_cost, centre_cost
+
+
+def test_correlative_search_equals_the_cell_by_cell_search() -> None:
+    rng = np.random.default_rng(4)
+    m = _walls()
+    for _ in range(3):
+        truth = np.array([1.2, 0.9, 0.35]) + rng.normal(0.0, [0.1, 0.1, 0.1])
+        scan = _in_base(m, truth)[::4] + rng.normal(0.0, 0.01, (len(m[::4]), 2))
+        center = truth + rng.uniform(-0.2, 0.2, 3)
+        got = correlative_search(scan, m, center, (0.2, 0.15), (0.04, 0.03), 0.1)
+        want = _correlative_direct(scan, m, center, (0.2, 0.15), (0.04, 0.03), 0.1)
+        np.testing.assert_allclose(got[0], want[0], atol=1e-12)
+        assert got[1] == pytest.approx(want[1], abs=1e-15)
+        assert got[2] == pytest.approx(want[2], abs=1e-15)
+
+
+def test_truncated_costs_of_several_poses_equal_each_pose_alone() -> None:
+    ep_cam = CameraModel.from_hfov(64)
+    odo = PlanarScanOdometry(ep_cam)
+    m = _walls()
+    odo._map = (m, np.tile([0.0, 1.0], (len(m), 1)), cKDTree(m))
+    pts = _in_base(m, np.array([1.0, 1.0, 0.2]))[::5]
+    poses = [np.array([1.0, 1.0, 0.2]), np.array([1.02, 0.97, 0.25]), np.array([3.0, 3.0, 1.0])]
+    batch = odo._truncated_costs(poses, pts)
+    assert batch == [odo._truncated_costs([p], pts)[0] for p in poses]
+    # the cost itself: residuals along the nearest map point's normal, capped at 5 cm, and
+    # the cap for a point with no map point within 10 cm
+    for p, got in zip(poses, batch, strict=True):
+        c, s = np.cos(p[2]), np.sin(p[2])
+        w = pts @ np.array([[c, -s], [s, c]]).T + p[:2]
+        d = np.linalg.norm(w[:, None] - m[None], axis=2)
+        j = d.argmin(1)
+        r = np.where(d.min(1) <= 0.1, np.minimum((w[:, 1] - m[j, 1]) ** 2, 0.05**2), 0.05**2)
+        assert got == pytest.approx(float(r.sum()), rel=1e-9)
 
 
 def test_correlative_search_without_points_or_map_returns_the_centre() -> None:
