@@ -292,7 +292,8 @@ def transform_points(T: ArrayLike, points: ArrayLike) -> NDArray[np.float64]:
 
 
 def voxel_downsample(points: ArrayLike, voxel: float) -> NDArray[np.float64]:
-    """Keep the first point falling in each ``voxel``-metre cube; (N, 3) → (M, 3), M ≤ N.
+    """Keep the first point falling in each ``voxel``-metre cube; (N, 3) → (M, 3), M ≤ N
+    (any number of columns works the same way).
 
     ``voxel <= 0`` returns the points unchanged.
     """
@@ -300,12 +301,16 @@ def voxel_downsample(points: ArrayLike, voxel: float) -> NDArray[np.float64]:
     if voxel <= 0 or len(p) == 0:
         return p
     keys = np.floor(p / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    if float(span[0]) * float(span[1]) * float(span[2]) < 2.0**62:
+    lo, hi = keys.min(axis=0), keys.max(axis=0)
+    # the extent is checked in floats, so neither the shift nor the key can overflow int64
+    if float(np.prod(hi.astype(np.float64) - lo.astype(np.float64) + 1.0)) < 2.0**62:
         # one int64 per voxel: a 1-D unique is several times faster than unique rows, and
         # both keep the first point of each voxel (stable sort), so the result is the same
-        lin = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        keys -= lo
+        span = hi - lo + 1
+        lin = keys[:, 0].copy()
+        for c in range(1, keys.shape[1]):
+            lin = lin * span[c] + keys[:, c]
         _, idx = np.unique(lin, return_index=True)
     else:
         _, idx = np.unique(keys, axis=0, return_index=True)

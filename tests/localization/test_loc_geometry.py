@@ -105,13 +105,13 @@ def test_voxel_downsample_one_point_per_voxel() -> None:
     assert len(np.unique(keys, axis=0)) == len(q) <= 64
 
 
-@pytest.mark.parametrize("scale", [1.0, 1e17])
+@pytest.mark.parametrize(("scale", "dim"), [(1.0, 3), (1e17, 3), (1e17, 2), (1.0, 2)])
 def test_voxel_downsample_keeps_the_first_point_of_each_voxel_in_input_order(
-    scale: float,
+    scale: float, dim: int
 ) -> None:
     # scale 1e17: the voxel indices span more than an int64 key can hold, the row path
     rng = np.random.default_rng(2)
-    p = rng.uniform(-2.0, 3.0, (3000, 3))
+    p = rng.uniform(-2.0, 3.0, (3000, dim))
     p[:5] *= scale
     q = voxel_downsample(p, 0.2)
     keys = np.floor(p / 0.2).astype(np.int64)
