@@ -397,7 +397,7 @@ class KeyframeStore:
         if math.hypot(corr[0], corr[1]) > p.max_correction_m or abs(corr[2]) > p.max_correction_rad:
             return Verification(i, j, res.pose, False, "ICP moved too far from the guess", res)
         cov, weak = closure_covariance(res.pose, information, p)
-        if weak is None:
-            return Verification(i, j, res.pose, True, "verified", res, cov)
-        reason = f"verified, partial: translation along ({weak[0]:.2f}, {weak[1]:.2f}) widened"
+        reason = "verified"
+        if weak is not None:
+            reason += f", partial: translation along ({weak[0]:.2f}, {weak[1]:.2f}) widened"
         return Verification(i, j, res.pose, True, reason, res, cov, weak)

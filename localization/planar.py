@@ -350,8 +350,7 @@ class PlanarScanOdometry:
         cap = 0.05
         d, i = tree.query(np.concatenate(ws), distance_upper_bound=2 * cap)
         out = []
-        for k, w in enumerate(ws):
-            dk, ik = d[k * len(pts) : (k + 1) * len(pts)], i[k * len(pts) : (k + 1) * len(pts)]
+        for w, dk, ik in zip(ws, d.reshape(len(ws), -1), i.reshape(len(ws), -1), strict=True):
             ok = np.isfinite(dk)
             r = np.einsum("ij,ij->i", mn[ik[ok]], w[ok] - mp[ik[ok]])
             out.append(float(np.sum(np.minimum(r**2, cap**2)) + (~ok).sum() * cap**2))

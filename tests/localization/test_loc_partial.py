@@ -22,11 +22,6 @@ from localization.planar import PlanarScanOdometry, Scan2D, register_scans
 from localization.synthetic import BoxWorld
 
 
-def _rot3(theta: float) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _wall_frames(poses: list[tuple[float, float, float]]) -> list:
     """Odometry steps (with scans) at ``poses`` facing one long wall at x = 1.5."""
     cam = CameraModel.from_hfov(64)
