@@ -2,7 +2,10 @@
 
 Keys are step indices ``0 .. n - 1`` (pose ``k`` is the agent after step ``k``). The graph
 holds a prior on pose 0, one ``BetweenFactorPose2`` per odometry step (the step's relative
-motion and covariance), and loop closures.
+motion and covariance), optionally *anchor* factors from earlier poses (a step registered
+against a local map of several keyframes measures the pose relative to those keyframes;
+:class:`~localization.odometry.StepAnchor`), and loop closures. The consistency checks'
+drift model is always the chain of the steps' own covariances.
 
 Loop closures (:meth:`PoseGraph.add_loop_closure`) are checked against the current estimate
 before they enter the graph: the residual of the measured relative pose is tested with a χ²
@@ -37,6 +40,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import gtsam
@@ -284,7 +288,8 @@ class PoseGraph:
         self._isam = gtsam.ISAM2(params)
         self._prior_cov = np.diag(np.square(np.asarray(prior_sigmas, dtype=np.float64)))
         self._initial_pose = p0
-        self._odometry: list[_Edge] = []
+        self._odometry: list[_Edge] = []  # every factor but the prior and the closures
+        self._deltas: list[FloatArray] = []  # the odometry steps (the chain's)
         self._chain = _Rows(p0.reshape(1, 3))  # dead-reckoned odometry chain
         self._step_covs = _Rows(np.zeros((0, 3, 3)))  # the odometry edges' covariances
         self.loop_closures: list[LoopClosureRecord] = []
@@ -346,24 +351,63 @@ class PoseGraph:
         return jac[0]
 
     # ------------------------------------------------------------------------------ updates
-    def add_odometry(self, delta: ArrayLike, covariance: ArrayLike) -> int:
+    def add_odometry(
+        self,
+        delta: ArrayLike,
+        covariance: ArrayLike,
+        anchors: Sequence[tuple[int, ArrayLike, ArrayLike]] = (),
+        sequential: tuple[ArrayLike, ArrayLike] | None = None,
+    ) -> int:
         """Append a pose ``newest ⊕ delta`` with a between factor of ``covariance`` (3, 3);
-        returns its key. Raises :class:`~localization.errors.PoseError` on bad input (the
+        returns its key.
+
+        ``delta`` and ``covariance`` are the odometry step: they extend the odometry chain
+        and its drift model (the consistency checks). By default they are also the factor
+        to the previous pose; ``sequential = (measured, covariance)`` replaces that factor
+        (e.g. by the prior's share of the step's information). ``anchors``: more between
+        factors ``(key, measured, covariance)`` from earlier poses to the new one (a scan
+        registered against several keyframes, :class:`~localization.odometry.StepAnchor`).
+        Every measurement is (3,) x, y [m], θ [rad] and every covariance (3, 3) in the new
+        pose's frame (GTSAM's between convention). Raises
+        :class:`~localization.errors.PoseError` / :class:`GraphError` on bad input (the
         graph is unchanged then)."""
         d = as_pose(delta, "delta").reshape(3)
         cov = as_covariance(covariance, "odometry covariance")
         k = self.n_poses
+        seq = (d, cov)
+        if sequential is not None:
+            seq = (
+                as_pose(sequential[0], "sequential measurement").reshape(3),
+                as_covariance(sequential[1], "sequential covariance"),
+            )
+        extra: list[_Edge] = []
+        for key, z, c in anchors:
+            if not isinstance(key, int | np.integer) or not 0 <= int(key) < k:
+                raise GraphError(f"anchor key {key!r} is not an existing pose (0..{k - 1})")
+            extra.append(
+                _Edge(
+                    int(key),
+                    k,
+                    as_pose(z, "anchor measurement").reshape(3),
+                    as_covariance(c, "anchor covariance"),
+                )
+            )
         guess = self._estimate.view()[-1]
         c, s = math.cos(guess[2]), math.sin(guess[2])
         init = np.array(
             [guess[0] + c * d[0] - s * d[1], guess[1] + s * d[0] + c * d[1], guess[2] + d[2]]
         )
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.BetweenFactorPose2(k - 1, k, _pose2(d), _gaussian(cov)))
+        edges = [_Edge(k - 1, k, *seq), *extra]
+        for e in edges:
+            graph.add(
+                gtsam.BetweenFactorPose2(e.i, e.j, _pose2(e.measured), _gaussian(e.covariance))
+            )
         values = gtsam.Values()
         values.insert(k, _pose2(init))
         self._isam.update(graph, values)
-        self._odometry.append(_Edge(k - 1, k, d, cov))
+        self._odometry.extend(edges)
+        self._deltas.append(d)
         self._step_covs.append(cov)
         self._chain.append(chain_poses(self._chain.view()[-1], d.reshape(1, 3))[1])
         latest = self._isam.calculateEstimatePose2(k)
@@ -602,9 +646,9 @@ class PoseGraph:
         values = gtsam.Values()
         pose = _pose2(self._initial_pose)
         values.insert(0, pose)
-        for e in self._odometry:
-            pose = pose.compose(_pose2(e.measured))
-            values.insert(e.j, pose)
+        for key, step in enumerate(self._deltas, start=1):
+            pose = pose.compose(_pose2(step))
+            values.insert(key, pose)
         params = gtsam.GncLMParams()
         params.setKnownInliers(list(range(graph.size() - len(idx))))
         params.setVerbosityGNC(gtsam.GncLMParams.Verbosity.SILENT)

@@ -246,6 +246,26 @@ class OdometryStep:
     prior: FloatArray | None = None
     prior_covariance: FloatArray | None = None
     scan: Scan2D | None = None
+    anchors: tuple[StepAnchor, ...] = ()
+    sequential_covariance: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class StepAnchor:
+    """The scan-to-map part of a step as a constraint to one keyframe of the local map.
+
+    A scan registered against a map of many keyframes is a measurement relative to those
+    keyframes, not to the previous pose (:class:`localization.planar.PlanarParams`,
+    ``anchors``). ``frames_back``: the keyframe's frame is this many frames before the step's
+    (≥ 1); ``measured`` (3,): the step's pose seen from the keyframe's (x, y [m], θ [rad]);
+    ``covariance`` (3, 3): of ``measured``, in the step's base frame. A step with anchors
+    links to the previous pose by ``delta`` with ``OdometryStep.sequential_covariance`` (the
+    prior's covariance when the step's information is split, else the step's own; None:
+    the step's own) and to the keyframes by its anchors."""
+
+    frames_back: int
+    measured: FloatArray
+    covariance: FloatArray
 
 
 @dataclass(frozen=True)

@@ -177,6 +177,9 @@ class PlanarConfig(_Section):
     correlative_cap: float = PlanarParams.correlative_cap
     ambiguity_ratio: float = PlanarParams.ambiguity_ratio
     prior_start: bool = PlanarParams.prior_start
+    anchors: int = PlanarParams.anchors
+    anchor_inflation: float = PlanarParams.anchor_inflation
+    anchor_split: bool = PlanarParams.anchor_split
 
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)
@@ -645,7 +648,20 @@ class Localizer:
             return StepResult(
                 0, self._initial.copy(), self._graph_cov(0), od.source, None, None, od.health
             )
-        k = self._graph.add_odometry(od.delta, od.covariance)
+        k = self._graph.n_poses
+        anchors = [
+            (k - a.frames_back, a.measured, a.covariance)
+            for a in od.anchors
+            if k - a.frames_back >= 0
+        ]
+        if anchors:
+            # the scan's information goes to the keyframes it was matched against
+            # (PlanarParams.anchors); every factor's measurement is the odometry's, so
+            # without closures the graph is the odometry
+            seq = None if od.sequential_covariance is None else (od.delta, od.sequential_covariance)
+            self._graph.add_odometry(od.delta, od.covariance, anchors, seq)
+        else:
+            self._graph.add_odometry(od.delta, od.covariance)
         self._keyframes.add(k, od.points, od.health.normal_spread, od.scan)
         events: list[LoopClosureEvent] = []
         correction: PoseCorrection | None = None

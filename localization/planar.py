@@ -55,6 +55,14 @@ that two basins explain about equally well is then uncertain in the graph, and a
 closure that finds the other basin can pull the heading there instead of being gated out
 (held-out house 2009, step 145: 0.35 rad wrong at σθ = 0.017 rad).
 
+Keyframe anchors (``anchors``, off by default): the registration measures the pose against
+the local map's keyframes, so a full step can also report its scan's information as
+:class:`~localization.odometry.StepAnchor` factors to the keyframes that hold the most of its
+matched points (split by match count); the pose graph then links the step to those
+keyframes instead of only to the previous pose. Measured in docs/results/localization.md
+(seventh session): it makes lone false closures fail the gate but costs clean accuracy
+where an odometry failure is anchored, so the experiment does not use it.
+
 Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
 is the first frame's base frame; poses (x [m], y [m], θ [rad]).
 """
@@ -91,6 +99,7 @@ from localization.odometry import (
     KissIcpOdometry,
     MotionNoise,
     OdometryStep,
+    StepAnchor,
     calibrated_prior,
     correction_gate,
     depth_to_base_grid,
@@ -125,7 +134,14 @@ class PlanarParams:
     at least 1) and the distance cap ``correlative_cap`` (m). ``ambiguity_ratio``: rival
     minima with a truncated cost at most this multiple of the chosen one's widen the step's
     covariance (0 = off); ``prior_start``: also align from the prior as a rival (see the
-    module docstring).
+    module docstring). ``anchors``: a full step also reports the scan's information as
+    constraints to the (at most) this many keyframes of the local map that hold the most of
+    its matched points (:class:`~localization.odometry.StepAnchor`; 0 = off, module
+    docstring), their covariances × ``anchor_inflation``; with ``anchor_split`` the step's
+    factor to the previous pose keeps only the prior's information (the scan's goes to the
+    anchors), without it the step's own covariance stays and the anchors come on top. A
+    step whose covariance was widened by rivals reports none, and no later step anchors to
+    a keyframe before it.
     """
 
     voxel: float = 0.03
@@ -155,14 +171,20 @@ class PlanarParams:
     correlative_cap: float = 0.1
     ambiguity_ratio: float = 0.0
     prior_start: bool = False
+    anchors: int = 0
+    anchor_inflation: float = 1.0
+    anchor_split: bool = True
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
         pos = (*pos, self.kernel, self.info_scale, self.gate, self.min_gate, self.cov_inflation)
+        pos = (*pos, self.anchor_inflation)
         if not all(math.isfinite(v) and v > 0 for v in pos):
             raise LocalizationConfigError(f"planar sizes/scales must be finite and > 0: {pos}")
         if self.window < 1 or self.max_iterations < 1 or self.tangent_baseline < 1:
             raise LocalizationConfigError("window, max_iterations, tangent_baseline must be >= 1")
+        if not isinstance(self.anchors, int) or self.anchors < 0:
+            raise LocalizationConfigError(f"anchors must be an int >= 0, got {self.anchors!r}")
         if self.heading_step < 0 or self.min_points < 3 or not 0 <= self.min_fitness <= 1:
             raise LocalizationConfigError(
                 "need heading_step >= 0, min_points >= 3 and 0 <= min_fitness <= 1"
@@ -202,8 +224,16 @@ class Scan2D:
 
 
 def _grid_merge(p: FloatArray, n: FloatArray, w: FloatArray, voxel: float) -> Scan2D:
+    return _grid_merge_labelled(p, n, w, voxel, None)[0]
+
+
+def _grid_merge_labelled(
+    p: FloatArray, n: FloatArray, w: FloatArray, voxel: float, labels: NDArray[np.int64] | None
+) -> tuple[Scan2D, NDArray[np.int64]]:
+    """:func:`_grid_merge`, and per merged point the label (N,) of its heaviest input point
+    (``labels`` None: an empty array)."""
     if len(p) == 0:
-        return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+        return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)), np.zeros(0, np.int64)
     k = np.floor(p / voxel).astype(np.int64)
     key = k[:, 0] * 2_000_003 + k[:, 1]
     u, inv = np.unique(key, return_inverse=True)
@@ -214,22 +244,40 @@ def _grid_merge(p: FloatArray, n: FloatArray, w: FloatArray, voxel: float) -> Sc
     ln = np.linalg.norm(nn, axis=1)
     # a cell whose normals disagree (a corner, both sides of a thin board) has no line
     ok = ln > 0.5 * sw
-    return Scan2D(pts[ok] / sw[ok, None], nn[ok] / ln[ok, None], sw[ok])
+    merged = Scan2D(pts[ok] / sw[ok, None], nn[ok] / ln[ok, None], sw[ok])
+    if labels is None:
+        return merged, np.zeros(0, np.int64)
+    order = np.lexsort((w, inv))  # by cell, then by weight: each cell's heaviest point last
+    last = np.searchsorted(inv[order], np.arange(m), side="right") - 1
+    return merged, np.asarray(labels)[order[last]][ok]
 
 
 def merge_scans(scans: list[Scan2D], poses: list[FloatArray], voxel: float) -> Scan2D:
     """Scans (each in its own base frame) placed at ``poses`` (3,) in a common frame and
     merged on a ``voxel`` grid (weighted means of points and normals; cells whose normals
     disagree are dropped) → one :class:`Scan2D` in that frame."""
+    return merge_scans_labelled(scans, poses, voxel, None)[0]
+
+
+def merge_scans_labelled(
+    scans: list[Scan2D], poses: list[FloatArray], voxel: float, labels: list[int] | None
+) -> tuple[Scan2D, NDArray[np.int64]]:
+    """:func:`merge_scans`, and per merged point the label (M,) of the scan whose point
+    weighs most in its cell (``labels``: one int per scan; None: an empty array)."""
     if not scans:
-        return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+        return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)), np.zeros(0, np.int64)
     pts, nrm, wts = [], [], []
     for pose, s in zip(poses, scans, strict=True):
         r = _rot(float(pose[2]))
         pts.append(s.points @ r.T + np.asarray(pose[:2]))
         nrm.append(s.normals @ r.T)
         wts.append(s.weights)
-    return _grid_merge(np.concatenate(pts), np.concatenate(nrm), np.concatenate(wts), voxel)
+    lab = None
+    if labels is not None:
+        lab = np.repeat(np.asarray(labels, np.int64), [len(s) for s in scans])
+    return _grid_merge_labelled(
+        np.concatenate(pts), np.concatenate(nrm), np.concatenate(wts), voxel, lab
+    )
 
 
 def _rot(theta: float) -> FloatArray:
@@ -315,8 +363,11 @@ class PlanarScanOdometry:
         self.closure_voxel = float(closure_voxel)
         self._pose = np.zeros(3)
         self._started = False
-        self._keyframes: list[tuple[FloatArray, Scan2D]] = []
+        self._keyframes: list[tuple[FloatArray, Scan2D, int]] = []  # pose, scan, frame
         self._map: tuple[FloatArray, FloatArray, cKDTree] | None = None
+        self._map_frames = np.zeros(0, np.int64)  # per map point: its heaviest keyframe's frame
+        self._frame = 0  # index of the next frame (step or advance)
+        self._anchor_floor = 0  # anchors only to keyframes of this frame or later
         self._pending_cov = np.zeros((3, 3))
         self.calibration = OdometerCalibration(calibration) if calibration else None
         self.kiss_seed = kiss_seed
@@ -331,12 +382,55 @@ class PlanarScanOdometry:
         u, _ = calibrated_prior(self.calibration, self.noise, odometry)
         if self._started:
             self._pose = se2_compose(self._pose, u)
+        self._frame += 1
 
     # ---------------------------------------------------------------------------- map
     def _rebuild(self) -> None:
         kfs = self._keyframes[-self.params.window :]
-        m = merge_scans([s for _, s in kfs], [p for p, _ in kfs], self.params.voxel)
+        scans, poses = [k[1] for k in kfs], [k[0] for k in kfs]
+        if self.params.anchors:
+            m, self._map_frames = merge_scans_labelled(
+                scans, poses, self.params.voxel, [k[2] for k in kfs]
+            )
+        else:
+            m = merge_scans(scans, poses, self.params.voxel)
         self._map = (m.points, m.normals, cKDTree(m.points)) if len(m) else None
+
+    def _anchors(self, scan: Scan2D, pose: FloatArray, info: FloatArray) -> tuple[StepAnchor, ...]:
+        """The scan's information ``info`` (3, 3, world-frame pose parameters, before the
+        inflation) at ``pose`` (3,) split over the ``params.anchors`` keyframes that hold the
+        most of its matched points, in proportion to their counts."""
+        assert self._map is not None
+        pp = self.params
+        mp, mn, tree = self._map
+        r2 = _rot(float(pose[2]))
+        d, i = tree.query(scan.points @ r2.T + pose[:2], distance_upper_bound=pp.min_gate)
+        ok = np.isfinite(d)
+        idx = np.minimum(i, len(mp) - 1)
+        ok &= np.einsum("ij,ij->i", scan.normals @ r2.T, mn[idx]) > pp.normal_agreement
+        frames, counts = np.unique(self._map_frames[idx[ok]], return_counts=True)
+        counts, frames = counts[frames >= self._anchor_floor], frames[frames >= self._anchor_floor]
+        if len(frames) == 0:
+            return ()
+        top = np.argsort(-counts, kind="stable")[: pp.anchors]
+        share = counts[top] / counts[top].sum()
+        # a weak direction of a partial step stays weak (5 m, 1 rad), not singular
+        scan_info = info / pp.cov_inflation + np.diag([1 / 25, 1 / 25, 1.0])
+        c, s_ = math.cos(pose[2]), math.sin(pose[2])
+        rk = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        cov = rk.T @ np.linalg.inv(scan_info) @ rk
+        cov = 0.5 * (cov + cov.T) + np.diag(
+            [pp.cov_floor_xy**2, pp.cov_floor_xy**2, pp.cov_floor_theta**2]
+        )
+        kf = {f: p for p, _, f in self._keyframes}
+        return tuple(
+            StepAnchor(
+                self._frame - int(frames[t]),
+                se2_between(kf[int(frames[t])], pose),
+                cov * (pp.anchor_inflation / w),
+            )
+            for t, w in zip(top, share, strict=True)
+        )
 
     def _truncated_cost(self, pose: FloatArray, pts: FloatArray) -> float:
         return self._truncated_costs([pose], pts)[0]
@@ -406,9 +500,10 @@ class PlanarScanOdometry:
         spread = _normal_spread(scan)
         hp, pp = self.health_params, self.params
         if not self._started:
-            self._keyframes.append((self._pose.copy(), scan))
+            self._keyframes.append((self._pose.copy(), scan, self._frame))
             self._rebuild()
             self._started = True
+            self._frame += 1
             return OdometryStep(
                 prior.copy(),
                 prior_cov,
@@ -428,6 +523,8 @@ class PlanarScanOdometry:
         correction: FloatArray | None = None
         rivals: list[tuple[FloatArray, float]] = []
         new_pose, src, cov = prior_pose, SOURCE_PRIOR, prior_cov
+        anchors: tuple[StepAnchor, ...] = ()
+        seq_cov: FloatArray | None = None
         own = cov  # the step's covariance before any widening by rival minima
         if len(scan) < pp.min_points:
             fallback = f"few points: {len(scan)} vertical-surface cells < {pp.min_points}"
@@ -509,6 +606,13 @@ class PlanarScanOdometry:
                 own = cov
                 if pp.ambiguity_ratio > 0:
                     cov = _widen_by_rivals(own, rivals, pp.ambiguity_ratio)
+                if pp.anchors and np.array_equal(cov, own):
+                    anchors = self._anchors(scan, est, info)
+                    seq_cov = prior_cov if pp.anchor_split else cov
+                elif pp.anchors:
+                    # an anchor across this step would hold its relative pose at the
+                    # registration's precision and undo the widening (held-out house 2009)
+                    self._anchor_floor = self._frame
                 src = SOURCE_ICP
                 ev, vec = np.linalg.eigh(info[:2, :2])
                 if ev[0] < 1.0 / prior_cov[0, 0]:  # the prior's xy block is isotropic
@@ -537,9 +641,10 @@ class PlanarScanOdometry:
             math.hypot(rel[0], rel[1]) > pp.keyframe_distance
             or abs(float(rel[2])) > pp.keyframe_angle
         ):
-            self._keyframes.append((new_pose.copy(), scan))
+            self._keyframes.append((new_pose.copy(), scan, self._frame))
             del self._keyframes[: -pp.window]
             self._rebuild()
+        self._frame += 1
         return OdometryStep(
             delta,
             cov,
@@ -550,6 +655,8 @@ class PlanarScanOdometry:
             prior,
             prior_cov,
             scan,
+            anchors,
+            seq_cov if anchors else None,
         )
 
     def _closure_cloud(
