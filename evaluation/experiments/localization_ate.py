@@ -21,6 +21,7 @@ the true start pose); the SE(2)-aligned ATE is reported too.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
 from collections.abc import Sequence
@@ -32,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from localization import CameraModel, Localizer, LocalizerConfig
+from localization.errors import LocalizationConfigError
 from localization.geometry import se2_between, se2_integrate, wrap_angle
 from localization.odometry import OdometryStep
 from localization.pipeline import PLANAR_SETTING, make_odometry
@@ -431,6 +433,27 @@ def earlier_settings(config: LocalizerConfig) -> LocalizerConfig:
     return LocalizerConfig(**d)
 
 
+def with_overrides(config: LocalizerConfig, overrides: Sequence[str]) -> LocalizerConfig:
+    """``config`` with ``SECTION.KEY=VALUE`` overrides (VALUE parsed as JSON, e.g.
+    ``planar.anchors=3``, ``loop.sigma_xy=0.03``); raises :class:`ValueError` for a malformed
+    item and :class:`~localization.errors.LocalizationConfigError` for an unknown key or bad
+    value."""
+    d = config.model_dump()
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        section, dot, name = key.partition(".")
+        if not (sep and dot and section and name):
+            raise ValueError(f"override {item!r} is not SECTION.KEY=VALUE")
+        if not isinstance(d.get(section), dict):
+            raise LocalizationConfigError(f"override {item!r}: no config section {section!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"override {item!r}: VALUE is not JSON ({exc})") from exc
+        d[section] = {**d[section], name: value}
+    return LocalizerConfig(**d)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI: ``python -m evaluation.experiments.localization_ate [--episodes N] ...``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
@@ -447,6 +470,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="the earlier settings: no pairwise-consistency check, no information test, "
         "closure sigma 0.04 m / 0.025 rad",
     )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=JSON",
+        help="override one LocalizerConfig field of every preset's setting, e.g. "
+        "planar.anchors=3 (repeatable)",
+    )
     args = ap.parse_args(argv)
 
     def progress(preset: str, ep: int, e: EpisodeAte) -> None:
@@ -457,8 +488,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
 
     cfgs = None
-    if args.before:
-        cfgs = {p: earlier_settings(default_experiment_config(p)) for p in args.presets}
+    if args.before or args.set:
+        cfgs = {}
+        for p in args.presets:
+            c = default_experiment_config(p)
+            cfgs[p] = with_overrides(earlier_settings(c) if args.before else c, args.set)
     res = run_localization_ate(
         args.episodes,
         args.steps,

@@ -262,3 +262,25 @@ def test_partial_closures_recover_the_heading_of_a_turn_facing_one_wall() -> Non
         _, vec = np.linalg.eigh(c.covariance[:2, :2])
         across = vec[:, 0]  # the direction the closure keeps its plain σ in
         assert abs(across @ e[:2]) < 0.05 and abs(float(wrap_angle(e[2]))) < 0.03, (c.i, c.j, e)
+
+
+def test_overrides_set_config_fields_and_reject_bad_items() -> None:
+    from evaluation.experiments.localization_ate import (
+        default_experiment_config,
+        with_overrides,
+    )
+    from localization.errors import LocalizationConfigError
+
+    base = default_experiment_config("actuation_only")
+    cfg = with_overrides(
+        base, ["planar.anchors=3", "planar.anchor_split=false", "loop.sigma_xy=0.03"]
+    )
+    assert cfg.planar.anchors == 3 and cfg.planar.anchor_split is False
+    assert cfg.loop.sigma_xy == 0.03 and cfg.planar.correlative == base.planar.correlative
+    assert base.planar.anchors == 0  # the input is not modified
+    for bad in ("planar.anchors", "anchors=3", "planar.=3", "planar.anchors=three"):
+        with pytest.raises(ValueError, match="override"):
+            with_overrides(base, [bad])
+    for bad in ("nosuch.anchors=3", "planar.nosuch=3", "planar.anchors=-1"):
+        with pytest.raises(LocalizationConfigError):
+            with_overrides(base, [bad])
