@@ -367,8 +367,8 @@ class PoseGraph:
         (e.g. by the prior's share of the step's information). ``anchors``: more between
         factors ``(key, measured, covariance)`` from earlier poses to the new one (a scan
         registered against several keyframes, :class:`~localization.odometry.StepAnchor`).
-        Every measurement is (3,) x, y [m], θ [rad] and every covariance (3, 3) in the new
-        pose's frame (GTSAM's between convention). Raises
+        Every measurement is (3,) x, y [m], θ [rad]; every covariance (3, 3) is that of the
+        factor's error, which GTSAM takes in the tangent space of the newer pose. Raises
         :class:`~localization.errors.PoseError` / :class:`GraphError` on bad input (the
         graph is unchanged then)."""
         d = as_pose(delta, "delta").reshape(3)

@@ -230,8 +230,8 @@ def _grid_merge(p: FloatArray, n: FloatArray, w: FloatArray, voxel: float) -> Sc
 def _grid_merge_labelled(
     p: FloatArray, n: FloatArray, w: FloatArray, voxel: float, labels: NDArray[np.int64] | None
 ) -> tuple[Scan2D, NDArray[np.int64]]:
-    """:func:`_grid_merge`, and per merged point the label (N,) of its heaviest input point
-    (``labels`` None: an empty array)."""
+    """:func:`_grid_merge`, and per merged point the label (M,) of its heaviest input point
+    (``labels`` (N,) per input point; None: an empty array)."""
     if len(p) == 0:
         return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)), np.zeros(0, np.int64)
     k = np.floor(p / voxel).astype(np.int64)
