@@ -60,8 +60,9 @@ the local map's keyframes, so a full step can also report its scan's information
 :class:`~localization.odometry.StepAnchor` factors to the keyframes that hold the most of its
 matched points (split by match count); the pose graph then links the step to those
 keyframes instead of only to the previous pose. Measured in docs/results/localization.md
-(seventh session): it makes lone false closures fail the gate but costs clean accuracy
-where an odometry failure is anchored, so the experiment does not use it.
+(seventh session): it makes lone false closures fail the gate but loses clean accuracy in
+some houses (the long-range closures that recover a gross odometry error stop arriving), so
+the experiment does not use it.
 
 Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
 is the first frame's base frame; poses (x [m], y [m], θ [rad]).
