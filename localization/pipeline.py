@@ -654,14 +654,13 @@ class Localizer:
             for a in od.anchors
             if k - a.frames_back >= 0
         ]
-        if anchors:
-            # the scan's information goes to the keyframes it was matched against
-            # (PlanarParams.anchors); every factor's measurement is the odometry's, so
-            # without closures the graph is the odometry
-            seq = None if od.sequential_covariance is None else (od.delta, od.sequential_covariance)
-            self._graph.add_odometry(od.delta, od.covariance, anchors, seq)
-        else:
-            self._graph.add_odometry(od.delta, od.covariance)
+        # the scan's information goes to the keyframes it was matched against
+        # (PlanarParams.anchors); every factor's measurement is the odometry's, so without
+        # closures the graph is the odometry
+        seq = None
+        if anchors and od.sequential_covariance is not None:
+            seq = (od.delta, od.sequential_covariance)
+        self._graph.add_odometry(od.delta, od.covariance, anchors, seq)
         self._keyframes.add(k, od.points, od.health.normal_spread, od.scan)
         events: list[LoopClosureEvent] = []
         correction: PoseCorrection | None = None

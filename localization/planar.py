@@ -86,6 +86,7 @@ from localization.geometry import (
     as_pose,
     se2_between,
     se2_compose,
+    se2_rotation_jacobian,
     se2_within,
     voxel_downsample,
     wrap_angle,
@@ -403,12 +404,8 @@ class PlanarScanOdometry:
         most of its matched points, in proportion to their counts."""
         assert self._map is not None
         pp = self.params
-        mp, mn, tree = self._map
-        r2 = _rot(float(pose[2]))
-        d, i = tree.query(scan.points @ r2.T + pose[:2], distance_upper_bound=pp.min_gate)
-        ok = np.isfinite(d)
-        idx = np.minimum(i, len(mp) - 1)
-        ok &= np.einsum("ij,ij->i", scan.normals @ r2.T, mn[idx]) > pp.normal_agreement
+        _, mn, tree = self._map
+        _, idx, ok = _correspondences(scan, pose, mn, tree, pp.min_gate, pp.normal_agreement)
         frames, counts = np.unique(self._map_frames[idx[ok]], return_counts=True)
         counts, frames = counts[frames >= self._anchor_floor], frames[frames >= self._anchor_floor]
         if len(frames) == 0:
@@ -417,8 +414,7 @@ class PlanarScanOdometry:
         share = counts[top] / counts[top].sum()
         # a weak direction of a partial step stays weak (5 m, 1 rad), not singular
         scan_info = info / pp.cov_inflation + np.diag([1 / 25, 1 / 25, 1.0])
-        c, s_ = math.cos(pose[2]), math.sin(pose[2])
-        rk = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        rk = se2_rotation_jacobian(pose)
         cov = rk.T @ np.linalg.inv(scan_info) @ rk
         cov = 0.5 * (cov + cov.T) + np.diag(
             [pp.cov_floor_xy**2, pp.cov_floor_xy**2, pp.cov_floor_theta**2]
@@ -517,9 +513,8 @@ class PlanarScanOdometry:
                 scan,
             )
         prior_pose = se2_compose(self._pose, prior)
-        c, s = math.cos(self._pose[2]), math.sin(self._pose[2])
-        r3 = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        prior_info = np.linalg.inv(r3 @ prior_cov @ r3.T)
+        r3 = se2_rotation_jacobian(self._pose)
+        prior_info = np.asarray(np.linalg.inv(r3 @ prior_cov @ r3.T), dtype=np.float64)
         fallback: str | None = None
         correction: FloatArray | None = None
         rivals: list[tuple[FloatArray, float]] = []
@@ -692,6 +687,26 @@ def _widen_by_rivals(
     return cov + sum((np.outer(d, d) for d in added), np.zeros((3, 3)))
 
 
+def _correspondences(
+    scan: Scan2D,
+    pose: FloatArray,
+    target_normals: FloatArray,
+    tree: cKDTree,
+    gate: float,
+    agreement: float,
+) -> tuple[FloatArray, NDArray[np.intp], NDArray[np.bool_]]:
+    """``scan`` placed at ``pose`` (3,): its points (N, 2) in the target frame, the index (N,)
+    of each one's nearest target point (clipped into range), and whether that match is
+    within ``gate`` (m) with normals agreeing to a cosine above ``agreement``."""
+    r2 = _rot(float(pose[2]))
+    w = scan.points @ r2.T + pose[:2]
+    d, i = tree.query(w, distance_upper_bound=gate)
+    ok = np.isfinite(d)
+    idx = np.minimum(i, len(target_normals) - 1)
+    ok &= np.einsum("ij,ij->i", scan.normals @ r2.T, target_normals[idx]) > agreement
+    return w, idx, ok
+
+
 def align_point_to_line(
     scan: Scan2D,
     target_points: FloatArray,
@@ -718,13 +733,7 @@ def align_point_to_line(
     frac, rmse = 0.0, math.inf
     k2 = p.info_scale / p.kernel**2
     for _ in range(p.max_iterations):
-        r2 = _rot(float(pose[2]))
-        w = scan.points @ r2.T + pose[:2]
-        nw = scan.normals @ r2.T
-        d, i = tree.query(w, distance_upper_bound=gate)
-        ok = np.isfinite(d)
-        idx = np.minimum(i, len(target_points) - 1)
-        ok &= np.einsum("ij,ij->i", nw, target_normals[idx]) > p.normal_agreement
+        w, idx, ok = _correspondences(scan, pose, target_normals, tree, gate, p.normal_agreement)
         frac = float(ok.mean()) if len(ok) else 0.0
         if ok.sum() < p.min_points:
             return mu.copy(), np.zeros((3, 3)), frac, math.inf
