@@ -217,6 +217,12 @@ class PoseGraph:
             default of ``pcm_chi2``, and independent of it; 95 % kept a false closure out in
             one measured episode and lost a true one in another,
             docs/results/localization.md).
+        repark_removed: closures a batch check removes (consistency or GNC) go back to the
+            parked pool instead of leaving for good, so a later batch check with more
+            closures may re-admit them under the same short-cycle rule. A check early in a
+            run sees few closures, and GNC started from the odometry chain can then reject
+            the true closures that carry a large correction (measured: house 4006, 30 %
+            false closures, docs/results/localization.md).
     """
 
     def __init__(
@@ -237,6 +243,7 @@ class PoseGraph:
         max_parked: int = 100,
         parked_cycle_steps: int = 60,
         parked_confirm_chi2: float = CHI2_3DOF_99,
+        repark_removed: bool = False,
     ) -> None:
         p0 = as_pose(initial_pose, "initial_pose").reshape(3)
         if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:
@@ -270,6 +277,7 @@ class PoseGraph:
                 f"parked_confirm_chi2 must be finite and > 0, got {parked_confirm_chi2}"
             )
         self.parked_confirm_chi2 = parked_confirm_chi2
+        self.repark_removed = bool(repark_removed)
         self.min_drift_ratio = min_drift_ratio
         self.pcm_chi2 = pcm_chi2
         self.pcm_online_fraction = pcm_online_fraction
@@ -524,13 +532,23 @@ class PoseGraph:
         # the batch consistency check choose between the two groups (docs/localization.md).
         if self.max_parked == 0 or self.pcm_chi2 is None:
             return LoopClosureDecision(False, reason, d2, k, None)
-        parked = [c for c, rec in enumerate(self.loop_closures) if rec.parked]
-        for c in parked[: max(0, len(parked) - self.max_parked + 1)]:
-            self.loop_closures[c].parked = False  # the oldest leave the pool
+        self._trim_pool(self.max_parked - 1)
         self.loop_closures.append(
             LoopClosureRecord(int(i), int(j), z, cov, k, -1, active=False, parked=True)
         )
         return LoopClosureDecision(False, f"parked: {reason}", d2, k, len(self.loop_closures) - 1)
+
+    def _trim_pool(self, size: int) -> None:
+        parked = [c for c, rec in enumerate(self.loop_closures) if rec.parked]
+        for c in parked[: max(0, len(parked) - size)]:
+            self.loop_closures[c].parked = False  # the oldest leave the pool
+
+    def _repark(self, closure_ids: list[int]) -> None:
+        if not (self.repark_removed and closure_ids) or self.max_parked == 0:
+            return
+        for c in closure_ids:
+            self.loop_closures[c].parked, self.loop_closures[c].isam_index = True, -1
+        self._trim_pool(self.max_parked)
 
     def _readmit(self, closure_ids: list[int]) -> None:
         graph = gtsam.NonlinearFactorGraph()
@@ -632,6 +650,7 @@ class PoseGraph:
             if inconsistent:
                 logger.info("pairwise consistency removed loop closures %s", inconsistent)
                 self._remove(inconsistent)  # one correction event for the whole check, below
+                self._repark(inconsistent)
             if readmitted:
                 logger.info("pairwise consistency re-admitted parked closures %s", readmitted)
                 self._readmit(readmitted)
@@ -662,6 +681,7 @@ class PoseGraph:
         correction = self.remove_loop_closures(removed) if removed else None
         if removed:
             logger.info("GNC removed loop closures %s", removed)
+            self._repark(removed)
         if correction is None:
             correction = pcm_correction
         return GncReport(

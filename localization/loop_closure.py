@@ -300,6 +300,10 @@ class KeyframeStore:
         self._trees: dict[int, cKDTree] = {}
         self._scans: dict[int, Scan2D] = {}
         self._scan_trees: dict[int, cKDTree] = {}
+        # tier masks kept per key at add(), so a check costs O(n) numpy, not a loop over
+        # every keyframe in Python (10 000-step runs check ~3 300 times)
+        self._first = np.zeros(0, dtype=bool)
+        self._second = np.zeros(0, dtype=bool)
 
     def __contains__(self, key: int) -> bool:
         return key in self._clouds
@@ -313,26 +317,35 @@ class KeyframeStore:
         verified by point-to-line registration (:func:`localization.planar.register_scans`)
         instead of point-to-point ICP on the clouds."""
         p = _as_cloud(points, "points")
-        self._clouds[int(key)] = voxel_downsample(p, self.params.keyframe_voxel)
-        self._spread[int(key)] = float(spread)
+        k = int(key)
+        if k < 0:
+            raise LoopClosureError(f"keyframe key must be >= 0, got {key}")
+        cloud = voxel_downsample(p, self.params.keyframe_voxel)
+        self._clouds[k] = cloud
+        self._spread[k] = float(spread)
         if scan is not None:
-            self._scans[int(key)] = scan
+            self._scans[k] = scan
+        if k >= len(self._first):
+            grow = max(k + 1, 2 * len(self._first))
+            self._first = np.concatenate([self._first, np.zeros(grow - len(self._first), bool)])
+            self._second = np.concatenate([self._second, np.zeros(grow - len(self._second), bool)])
+        q = self.params
+        self._first[k] = len(cloud) >= q.min_points and self._spread[k] >= q.min_normal_spread
+        # only a planar scan's registration says which direction is open
+        self._second[k] = (
+            not self._first[k] and 0 < q.partial_min_points <= len(cloud) and k in self._scans
+        )
 
     def tiers(self, n: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """Two (n,) masks in one pass over the keyframes: the first tier — keys with a usable
         keyframe, ≥ ``min_points`` and two-direction geometry (``min_normal_spread``) — and
         the second — keys with a planar scan that fail that test but have ≥
         ``partial_min_points`` (all False when it is 0)."""
-        p = self.params
         first = np.zeros(n, dtype=bool)
         second = np.zeros(n, dtype=bool)
-        for k, c in self._clouds.items():
-            if k >= n:
-                continue
-            if len(c) >= p.min_points and self._spread[k] >= p.min_normal_spread:
-                first[k] = True
-            else:  # only a planar scan's registration says which direction is open
-                second[k] = 0 < p.partial_min_points <= len(c) and k in self._scans
+        m = min(max(n, 0), len(self._first))
+        first[:m] = self._first[:m]
+        second[:m] = self._second[:m]
         return first, second
 
     def cloud(self, key: int) -> FloatArray:

@@ -340,3 +340,33 @@ def test_a_parked_closure_needs_a_clear_confirmation() -> None:
         PoseGraph(parked_confirm_chi2=0.0)
     with pytest.raises(LocalizationConfigError):
         PoseGraph(parked_confirm_chi2=float("nan"))
+
+
+def test_removed_closures_return_to_the_pool_only_with_repark() -> None:
+    """With ``repark_removed`` a closure a batch check removes waits in the parked pool, and
+    a later check that sees a confirming closure through a short cycle brings it back;
+    without it the removal is final. (An over-strict first check stands in for the early
+    checks of a run, which see few closures and can reject true ones: house 4006.)"""
+    truth = _square_loop()
+
+    def run(repark: bool) -> tuple[PoseGraph, int, int]:
+        g = _graph(truth, 6)
+        g.repark_removed = repark
+        a = g.add_loop_closure(0, 88, se2_between(truth[0], truth[88]), LC_COV).closure_id
+        assert a is not None and g.loop_closures[a].active
+        first = g.verify_loop_closures(inlier_chi2=1e-4)
+        assert a in first.removed and not g.loop_closures[a].active
+        assert g.loop_closures[a].parked is repark
+        b = g.add_loop_closure(2, 90, se2_between(truth[2], truth[90]), LC_COV).closure_id
+        assert b is not None
+        g.verify_loop_closures()
+        return g, a, b
+
+    g, a, b = run(repark=True)
+    assert g.loop_closures[a].active and not g.loop_closures[a].parked
+    assert g.loop_closures[b].active
+    g0, a0, _ = run(repark=False)
+    assert not g0.loop_closures[a0].active and not g0.loop_closures[a0].parked
+    err = np.linalg.norm(g.estimate()[:, :2] - truth[:, :2], axis=1).max()
+    err0 = np.linalg.norm(g0.estimate()[:, :2] - truth[:, :2], axis=1).max()
+    assert err <= err0 + 1e-9, (err, err0)

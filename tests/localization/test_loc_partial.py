@@ -199,6 +199,15 @@ def test_keyframe_tiers_follow_points_spread_and_scans() -> None:
     full, second = store.tiers(6)
     assert full.tolist() == [True, False, False, False, False, False]
     assert second.tolist() == [False, True, True, False, False, False]
+    assert store.tiers(2)[0].tolist() == [True, False]  # a shorter estimate: a prefix
+    store.add(10, cloud(400), 0.3, scan)  # keys need not be consecutive
+    store.add(0, cloud(60), 0.3, scan)  # re-adding a key replaces its tier
+    full, second = store.tiers(12)
+    assert np.flatnonzero(full).tolist() == [10]
+    assert np.flatnonzero(second).tolist() == [0, 1, 2]
+    with pytest.raises(LoopClosureError, match="key must be >= 0"):
+        store.add(-1, cloud(400), 0.3, scan)
+    assert len(store) == 6 and -1 not in store
     assert not KeyframeStore(LoopClosureParams()).tiers(3)[1].any()
     with pytest.raises(LocalizationConfigError, match="partial_min_points"):
         LoopClosureParams(partial_min_points=-1)
