@@ -96,7 +96,9 @@ class LoopClosureDecision:
 class LoopClosureRecord:
     """A loop closure kept by the graph: ``active`` while its factor is in iSAM2 (False once
     GNC, the consistency check or the user removed it); ``parked`` while it waits, turned
-    away by an online gate, for the batch check to reconsider it (``isam_index`` -1)."""
+    away by an online gate (or removed by GNC, with ``PoseGraph(repark_removed=True)``), for
+    the batch check to reconsider it (``isam_index`` -1); ``gnc_rejections`` counts the
+    batch checks whose GNC removed it."""
 
     i: int
     j: int
@@ -106,6 +108,7 @@ class LoopClosureRecord:
     isam_index: int
     active: bool = True
     parked: bool = False
+    gnc_rejections: int = 0
 
 
 @dataclass
@@ -217,12 +220,14 @@ class PoseGraph:
             default of ``pcm_chi2``, and independent of it; 95 % kept a false closure out in
             one measured episode and lost a true one in another,
             docs/results/localization.md).
-        repark_removed: closures a batch check removes (consistency or GNC) go back to the
-            parked pool instead of leaving for good, so a later batch check with more
-            closures may re-admit them under the same short-cycle rule. A check early in a
-            run sees few closures, and GNC started from the odometry chain can then reject
-            the true closures that carry a large correction (measured: house 4006, 30 %
-            false closures, docs/results/localization.md).
+        repark_removed: a closure GNC removes for the first time goes back to the parked
+            pool instead of leaving for good, so a later batch check with more closures may
+            re-admit it (under the pool's short-cycle rule). A check early in a run sees few
+            closures, and GNC started from the odometry chain can then reject the true
+            closures that carry a large correction (measured: house 4006, 30 % false
+            closures, docs/results/localization.md). A second removal is final: a false
+            closure that a short cycle cannot tell from a true one otherwise alternates with
+            it, and the last check's choice decides (measured: house 5005).
     """
 
     def __init__(
@@ -544,7 +549,7 @@ class PoseGraph:
             self.loop_closures[c].parked = False  # the oldest leave the pool
 
     def _repark(self, closure_ids: list[int]) -> None:
-        if not (self.repark_removed and closure_ids) or self.max_parked == 0:
+        if not self.repark_removed or self.max_parked == 0 or self.pcm_chi2 is None:
             return
         for c in closure_ids:
             self.loop_closures[c].parked, self.loop_closures[c].isam_index = True, -1
@@ -650,7 +655,6 @@ class PoseGraph:
             if inconsistent:
                 logger.info("pairwise consistency removed loop closures %s", inconsistent)
                 self._remove(inconsistent)  # one correction event for the whole check, below
-                self._repark(inconsistent)
             if readmitted:
                 logger.info("pairwise consistency re-admitted parked closures %s", readmitted)
                 self._readmit(readmitted)
@@ -681,7 +685,9 @@ class PoseGraph:
         correction = self.remove_loop_closures(removed) if removed else None
         if removed:
             logger.info("GNC removed loop closures %s", removed)
-            self._repark(removed)
+            for cid in removed:
+                self.loop_closures[cid].gnc_rejections += 1
+            self._repark([c for c in removed if self.loop_closures[c].gnc_rejections == 1])
         if correction is None:
             correction = pcm_correction
         return GncReport(
