@@ -660,7 +660,9 @@ class PoseGraph:
                 self._readmit(readmitted)
             if inconsistent or readmitted:
                 pcm_correction = self._correction(before, "pairwise consistency check")
-            active = [c for c in active if c in keep] + readmitted
+            # batch_graph adds the active closures in id order, and GNC's weights come back
+            # in that order; re-admitted closures can be older than kept ones
+            active = sorted([c for c in active if c in keep] + readmitted)
         if not active:
             return GncReport([], inconsistent, {}, pcm_correction, inconsistent)
         graph, idx = self.batch_graph(robust=False)

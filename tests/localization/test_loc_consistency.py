@@ -364,9 +364,29 @@ def test_removed_closures_return_to_the_pool_only_with_repark() -> None:
 
     g, a, b = run(repark=True)
     assert g.loop_closures[a].active and not g.loop_closures[a].parked
-    assert g.loop_closures[b].active
+    assert g.loop_closures[b].active and g.loop_closures[a].gnc_rejections == 1
     g0, a0, _ = run(repark=False)
     assert not g0.loop_closures[a0].active and not g0.loop_closures[a0].parked
     err = np.linalg.norm(g.estimate()[:, :2] - truth[:, :2], axis=1).max()
     err0 = np.linalg.norm(g0.estimate()[:, :2] - truth[:, :2], axis=1).max()
     assert err <= err0 + 1e-9, (err, err0)
+
+
+def test_a_second_gnc_removal_is_final() -> None:
+    """A re-admitted closure that GNC removes again leaves the pool for good, so a false
+    closure cannot alternate with a true one it is short-cycle consistent with (5005)."""
+    truth = _square_loop()
+    g = _graph(truth, 6)
+    g.repark_removed = True
+    a = g.add_loop_closure(0, 88, se2_between(truth[0], truth[88]), LC_COV).closure_id
+    b = g.add_loop_closure(2, 90, se2_between(truth[2], truth[90]), LC_COV).closure_id
+    assert a is not None and b is not None
+    g.verify_loop_closures(inlier_chi2=1e-4)
+    assert all(g.loop_closures[c].parked for c in (a, b))
+    g.verify_loop_closures()
+    assert all(g.loop_closures[c].active for c in (a, b))
+    g.verify_loop_closures(inlier_chi2=1e-4)
+    for c in (a, b):
+        rec = g.loop_closures[c]
+        assert rec.gnc_rejections == 2 and not rec.active and not rec.parked
+    assert g.verify_loop_closures().kept == []

@@ -284,3 +284,51 @@ def test_overrides_set_config_fields_and_reject_bad_items() -> None:
     for bad in ("nosuch.anchors=3", "planar.nosuch=3", "planar.anchors=-1"):
         with pytest.raises(LocalizationConfigError):
             with_overrides(base, [bad])
+
+
+@pytest.mark.slow
+def test_true_closures_an_early_batch_check_rejects_get_a_second_chance() -> None:
+    """House 4006 (``actuation_only``, 30 % false closures, all of them parked): the parked
+    closures schedule a batch check at step 234, where GNC, started from the odometry chain,
+    rejects two exact closures (12 → 216, 0 → 222) that carry a 1 m correction. Without a
+    second chance the removal is final and the run ends over 1.2× its clean ATE; with
+    ``repark_removed`` (the experiment's setting) the final check re-admits them."""
+    from evaluation.experiments.localization_ate import _false_closure
+
+    rec, config = _recorded(4006)
+    assert config.graph.repark_removed
+    off = LocalizerConfig(
+        **{**config.model_dump(), "graph": {**config.graph.model_dump(), "repark_removed": False}}
+    )
+    steps = _odometry(config, rec)
+    clean = {name: _replay(c, rec, steps) for name, c in (("on", config), ("off", off))}
+    ate_clean = {name: ate(loc.trajectory(), rec.poses).rmse for name, loc in clean.items()}
+    assert clean["on"].graph is not None
+    n_true = sum(c.active for c in clean["on"].graph.loop_closures)
+    n_false = round(0.3 / 0.7 * n_true)
+    gap = config.loop.min_gap
+    at = set(np.random.default_rng([4, 6, 5001]).choice(np.arange(gap, 500), n_false, False))
+    lc_cov = np.diag([config.loop.sigma_xy**2, config.loop.sigma_xy**2, config.loop.sigma_theta**2])
+
+    def injected(c: LocalizerConfig) -> tuple[float, int]:
+        rng = np.random.default_rng([4, 6, 7001])
+        ids: list[int] = []
+
+        def inject(k: int, loc: Localizer) -> None:
+            if k in at:
+                assert loc.graph is not None
+                j, z = _false_closure(rng, loc.graph.estimate(), rec.poses, k, gap)
+                dec, _ = loc.add_loop_closure(j, k, z, lc_cov)
+                if dec.closure_id is not None:
+                    ids.append(dec.closure_id)
+
+        loc = _replay(c, rec, steps, inject)
+        assert loc.graph is not None
+        return ate(loc.trajectory(), rec.poses).rmse, sum(
+            loc.graph.loop_closures[i].active for i in ids
+        )
+
+    (with_on, kept_on), (with_off, kept_off) = injected(config), injected(off)
+    assert kept_on == kept_off == 0  # no false closure is kept either way: the loss is true ones
+    assert with_off > 1.2 * ate_clean["off"], (with_off, ate_clean)
+    assert with_on <= 1.2 * ate_clean["on"], (with_on, ate_clean)
