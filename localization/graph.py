@@ -225,9 +225,10 @@ class PoseGraph:
             re-admit it (under the pool's short-cycle rule). A check early in a run sees few
             closures, and GNC started from the odometry chain can then reject the true
             closures that carry a large correction (measured: house 4006, 30 % false
-            closures, docs/results/localization.md). A second removal is final: a false
-            closure that a short cycle cannot tell from a true one otherwise alternates with
-            it, and the last check's choice decides (measured: house 5005).
+            closures, docs/results/localization.md). A second removal is final, which bounds
+            the re-admissions: a false closure that a short cycle cannot tell from a true one
+            would otherwise come back, cost an iSAM2 update and move the estimate, at every
+            later check (house 5005's did at three, each time removed again).
     """
 
     def __init__(

@@ -163,14 +163,17 @@ def run_episode(
     config: LocalizerConfig,
     outlier_fractions: Sequence[float],
     rng: np.random.Generator,
+    graph_only: bool = False,
 ) -> tuple[dict[str, FloatArray], dict[str, int], dict[str, int], int, int]:
     """All estimators on one recording → (trajectories, injected, false kept, closures,
-    ICP fallbacks)."""
+    ICP fallbacks). ``graph_only``: only dead reckoning, the configured backend's odometry
+    and the pose graph (clean and with outliers) — the same numbers for those, and the
+    same random draws, at about a third of the cost (for re-running a graph change)."""
     gt = rec.poses
     n = len(gt)
     trajs: dict[str, FloatArray] = {"dead_reckoning": se2_integrate(gt[0], rec.odometry[1:])}
     runs: dict[str, list[OdometryStep]] = {}
-    for backend in BACKENDS:
+    for backend in (config.icp.backend,) if graph_only else BACKENDS:
         odo = make_odometry(_with_backend(config, backend), rec.camera)
         runs[backend] = [
             odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(n)
@@ -180,7 +183,7 @@ def run_episode(
         )
     steps = runs[config.icp.backend]
     fallbacks = sum(s.fallback is not None for s in steps[1:])
-    for mode in ("filter", "pose_graph"):
+    for mode in ("pose_graph",) if graph_only else ("filter", "pose_graph"):
         loc = Localizer(_with_mode(config, mode), rec.camera, gt[0])
         for k in range(n):
             loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
@@ -320,10 +323,12 @@ def run_localization_ate(
     config: LocalizerConfig | None = None,
     progress: Any = None,
     configs: dict[str, LocalizerConfig] | None = None,
+    graph_only: bool = False,
 ) -> LocalizationAteResult:
     """Run the experiment (see the module docstring). House/episode seeds are
     ``seed * 1000 + episode``; ``progress(preset, episode, EpisodeAte)`` is called after each
-    episode when given. ``configs`` (per preset) overrides ``config`` and the defaults."""
+    episode when given. ``configs`` (per preset) overrides ``config`` and the defaults;
+    ``graph_only`` runs only the graph and its odometry (:func:`run_episode`)."""
     from semreg.errors import ConfigError
 
     if n_episodes < 1 or steps < 10 or image_size < 16:
@@ -339,6 +344,7 @@ def run_localization_ate(
             "outlier_fractions": list(outlier_fractions),
             "seed": seed,
             "image_size": image_size,
+            "graph_only": graph_only,
             "config": {p: c.model_dump(mode="json") for p, c in cfgs.items()},
         }
     )
@@ -348,7 +354,9 @@ def run_localization_ate(
             house_seed = seed * 1000 + ep
             rec = record_episode(preset, house_seed, steps, image_size)
             rng = np.random.default_rng([seed, ep, 99])
-            trajs, injected, kept, n_lc, fb = run_episode(rec, cfgs[preset], outlier_fractions, rng)
+            trajs, injected, kept, n_lc, fb = run_episode(
+                rec, cfgs[preset], outlier_fractions, rng, graph_only
+            )
             e = EpisodeAte(
                 preset=preset,
                 episode=ep,
@@ -480,6 +488,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="override one LocalizerConfig field of every preset's setting, e.g. "
         "planar.anchors=3 (repeatable)",
     )
+    ap.add_argument(
+        "--graph-only",
+        action="store_true",
+        help="only dead reckoning, the graph's own odometry and the pose graph (same numbers "
+        "and draws for those; skips KISS-ICP and the filter)",
+    )
     args = ap.parse_args(argv)
 
     def progress(preset: str, ep: int, e: EpisodeAte) -> None:
@@ -504,6 +518,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.size,
         progress=progress,
         configs=cfgs,
+        graph_only=args.graph_only,
     )
     table = res.to_markdown()
     print(table)

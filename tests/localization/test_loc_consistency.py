@@ -390,3 +390,25 @@ def test_a_second_gnc_removal_is_final() -> None:
         rec = g.loop_closures[c]
         assert rec.gnc_rejections == 2 and not rec.active and not rec.parked
     assert g.verify_loop_closures().kept == []
+
+
+def test_gnc_weights_belong_to_their_own_closures_after_a_readmission() -> None:
+    """A parked closure re-admitted by the consistency check is older (lower id) than the
+    closures kept, while the batch graph lists closures by id: GNC's weights must still be
+    matched to the closure they were computed for. Here GNC must drop the closure 0.14 rad
+    wrong and keep the two true ones (matched by position, the re-admitted true closure
+    was dropped and the wrong one kept)."""
+    truth = _square_loop(laps=2)
+    d = se2_between(truth[:-1], truth[1:])
+    g = PoseGraph(truth[0], min_drift_ratio=0.0, pcm_chi2=1e6)  # PCM keeps every closure
+    for dk in d + np.random.default_rng(0).normal(0, ODO_SIG, d.shape):
+        g.add_odometry(dk, ODO_COV)
+    old = g._park(0, 88, se2_between(truth[0], truth[88]), LC_COV, 3.0, 20.0, "test")
+    true_id = g.add_loop_closure(2, 86, se2_between(truth[2], truth[86]), LC_COV, gate=False)
+    z = se2_between(truth[20], truth[64]) + np.array([0.0, 0.0, 0.14])
+    wrong = g.add_loop_closure(20, 64, z, LC_COV, gate=False)
+    assert old.closure_id == 0 and true_id.closure_id == 1 and wrong.closure_id == 2
+    report = g.verify_loop_closures(inlier_chi2=CHI2_3DOF_95)
+    assert report.readmitted == [0]
+    assert sorted(report.kept) == [0, 1] and report.removed == [2], report
+    assert report.weights[2] < 0.5 <= min(report.weights[0], report.weights[1])

@@ -39,6 +39,21 @@ def test_tiny_localization_ate_run() -> None:
     assert e.injected["pose_graph_out30"] >= 1
     assert "seed_noisy" in res.to_markdown()
     assert res.to_json()["format_version"] == 1
+    # graph_only: the same graph and odometry numbers (same draws), the rest not run
+    fast = run_localization_ate(
+        n_episodes=1,
+        steps=40,
+        presets=("seed_noisy",),
+        outlier_fractions=(0.0, 0.3),
+        image_size=48,
+        graph_only=True,
+    )
+    g = fast.episodes[0]
+    assert set(g.ate) == {"dead_reckoning", "icp_planar", "pose_graph", "pose_graph_out30"}
+    for m in g.ate:
+        assert g.ate[m] == e.ate[m], m
+    assert g.injected == e.injected and g.false_kept == e.false_kept
+    assert "pose_graph_out30" in fast.to_markdown()
     # the policy turns when the view is blocked
     state: dict = {}
     near = np.full((16, 16), 0.3, np.float32)
