@@ -159,6 +159,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             "met" if max(ms(t_cfull), ms(t_afull)) <= 15.0 else "NOT met",
         ),
     ]
+    try:  # the BLAS kernel changes both the timings and the rounding (docs/localization.md)
+        from evaluation.experiments.localization_ate import numeric_environment
+
+        rows.append(("OpenBLAS kernel", str(numeric_environment()["blas_core"])))
+    except ImportError:
+        pass
     w = max(len(r[0]) for r in rows)
     for label, value in rows:
         print(f"{label:<{w}}  {value}")

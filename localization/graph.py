@@ -124,7 +124,8 @@ class GncReport:
     """Batch check: closure ids kept and removed (``removed`` includes ``inconsistent``, the
     ones the pairwise-consistency check dropped before GNC), GNC weights per closure GNC
     saw; ``readmitted``: parked closures the consistency check put back (they are in
-    ``kept`` unless GNC then removed them)."""
+    ``kept`` unless GNC then removed them). With ``repark_removed``, closures GNC removed
+    for the first time are in ``removed`` and wait in the parked pool."""
 
     kept: list[int]
     removed: list[int]

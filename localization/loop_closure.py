@@ -337,7 +337,7 @@ class KeyframeStore:
         )
 
     def tiers(self, n: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-        """Two (n,) masks in one pass over the keyframes: the first tier — keys with a usable
+        """Two (n,) masks, kept per key as keyframes are added: the first tier — keys with a usable
         keyframe, ≥ ``min_points`` and two-direction geometry (``min_normal_spread``) — and
         the second — keys with a planar scan that fail that test but have ≥
         ``partial_min_points`` (all False when it is 0)."""

@@ -184,12 +184,18 @@ class PlanarConfig(_Section):
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)
         # value checks live in the component; run them now, not at make_odometry
-        d = self.model_dump()
-        del d["kiss_seed"], d["stride"]
         try:
-            PlanarParams(**d)
+            _planar_params(self)
         except LocalizationConfigError as exc:
             raise LocalizationConfigError(f"PlanarConfig: {exc}") from exc
+
+
+def _planar_params(planar: PlanarConfig) -> PlanarParams:
+    """The component's parameters: every field but the factory's own (``kiss_seed``,
+    ``stride``)."""
+    d = planar.model_dump()
+    del d["kiss_seed"], d["stride"]
+    return PlanarParams(**d)
 
 
 class CalibrationConfig(_Section):
@@ -371,14 +377,12 @@ def make_odometry(config: LocalizerConfig, camera: CameraModel) -> OdometryBacke
     """The configured registration backend (``icp.backend``) from the config's sections."""
     c, i, h = config.cloud, config.icp, config.health
     if i.backend == "planar":
-        pc = config.planar.model_dump()
-        seed = pc.pop("kiss_seed")
-        pstride = pc.pop("stride")
+        seed, pstride = config.planar.kiss_seed, config.planar.stride
         pstride = pstride if pstride is not None else max(1, camera.width // 112)
         return PlanarScanOdometry(
             camera,
             cloud=CloudParams(c.min_range, c.max_range, pstride, c.z_band),
-            params=PlanarParams(**pc),
+            params=_planar_params(config.planar),
             health=HealthParams(**h.model_dump()),
             noise=make_noise(config),
             calibration=make_calibration(config),

@@ -16,13 +16,24 @@ least 0.3 m or 0.15 rad), so that they form the given fraction of all closures.
 
 ATE is the translation RMSE against ground truth without alignment (every estimator starts at
 the true start pose); the SE(2)-aligned ATE is reported too.
+
+With an output folder every finished episode is written at once (``episodes/``), so a run
+that stops is resumed (``resume=True`` / ``--resume``) without re-running what it has. The
+numbers are reproducible on one machine; across machines they also depend on the BLAS
+kernel (:func:`numeric_environment`, recorded in the settings): the planar odometry's small
+solves round differently with and without FMA, and ``seed_noisy`` episodes whose decisions
+sit at a threshold then diverge.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import glob
+import hashlib
 import json
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -224,6 +235,92 @@ def run_episode(
     return trajs, injected, kept, n_true, fallbacks
 
 
+#: Format of the per-episode files under ``out_dir/episodes``.
+EPISODE_FORMAT_VERSION = 1
+
+
+def numeric_environment() -> dict[str, Any]:
+    """What the floating-point results depend on besides the code and the seed: numpy and
+    scipy versions, numpy's SIMD extensions and the BLAS kernel OpenBLAS picked for this CPU
+    (None when it cannot be asked). The planar odometry's small linear solves go through BLAS,
+    and kernels with and without FMA round differently: house 1004 (``seed_noisy``) gives
+    0.070 m planar odometry with OpenBLAS's Haswell kernel and 0.046 m with its Sandybridge
+    one (``OPENBLAS_CORETYPE``), the same code and recording."""
+    import scipy
+
+    core: str | None = None
+    libs = glob.glob(os.path.join(os.path.dirname(np.__file__) + ".libs", "*openblas*.so*"))
+    for lib in libs:
+        try:
+            dll = ctypes.CDLL(lib)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_get_corename64_", "openblas_get_corename64_"):
+            fn = getattr(dll, name, None)
+            if fn is not None:
+                fn.restype = ctypes.c_char_p
+                core = fn().decode()
+                break
+        if core is not None:
+            break
+    simd: list[str] = []
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__
+
+        simd = sorted(k for k, v in __cpu_features__.items() if v and k.startswith("AVX512"))
+    except ImportError:  # private numpy module; its absence only loses the record
+        pass
+    return {
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "blas_core": core,
+        "avx512": simd,
+    }
+
+
+def _fingerprint(settings: dict[str, Any]) -> str:
+    """Hash of everything an episode's numbers depend on (all settings but the episode
+    count, which only says how many are run)."""
+    keep = {k: v for k, v in settings.items() if k != "n_episodes"}
+    return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()
+
+
+def _episode_path(out_dir: Path, preset: str, episode: int) -> Path:
+    return out_dir / "episodes" / f"{preset}_{episode:03d}.json"
+
+
+def _load_episodes(
+    out_dir: Path, fingerprint: str, resume: bool
+) -> dict[tuple[str, int], EpisodeAte]:
+    """Episodes already in ``out_dir`` (empty when none). Raises
+    :class:`~semreg.errors.ConfigError` when some exist but ``resume`` is off or they come
+    from other settings, :class:`~semreg.errors.FormatError` for an unreadable file — before
+    any episode runs."""
+    from semreg.errors import ConfigError, FormatError
+
+    files = sorted((out_dir / "episodes").glob("*.json"))
+    if not files:
+        return {}
+    if not resume:
+        raise ConfigError(
+            f"{out_dir} already holds {len(files)} episode(s); pass resume=True/--resume "
+            "or another output folder"
+        )
+    done: dict[tuple[str, int], EpisodeAte] = {}
+    for f in files:
+        try:
+            d = json.loads(f.read_text())
+            version, fp, e = d["format_version"], d["fingerprint"], EpisodeAte(**d["episode"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise FormatError(f"{f} is not an episode file of this experiment ({exc})") from exc
+        if version != EPISODE_FORMAT_VERSION:
+            raise FormatError(f"{f} has format_version {version!r}")
+        if fp != fingerprint:
+            raise ConfigError(f"{f} was run with other settings (or BLAS kernel); cannot resume")
+        done[(e.preset, e.episode)] = e
+    return done
+
+
 @dataclass
 class LocalizationAteResult:
     """All episodes plus the settings that produced them."""
@@ -324,11 +421,18 @@ def run_localization_ate(
     progress: Any = None,
     configs: dict[str, LocalizerConfig] | None = None,
     graph_only: bool = False,
+    out_dir: Path | None = None,
+    resume: bool = False,
 ) -> LocalizationAteResult:
     """Run the experiment (see the module docstring). House/episode seeds are
     ``seed * 1000 + episode``; ``progress(preset, episode, EpisodeAte)`` is called after each
-    episode when given. ``configs`` (per preset) overrides ``config`` and the defaults;
-    ``graph_only`` runs only the graph and its odometry (:func:`run_episode`)."""
+    episode when given (also for one taken from an earlier run). ``configs`` (per preset)
+    overrides ``config`` and the defaults; ``graph_only`` runs only the graph and its odometry
+    (:func:`run_episode`). ``out_dir``: each finished episode is written to
+    ``out_dir/episodes/`` at once; ``resume`` takes the episodes found there (same settings
+    and numeric environment, else :class:`~semreg.errors.ConfigError`) instead of running
+    them again."""
+    from semreg._io import atomic_write_json
     from semreg.errors import ConfigError
 
     if n_episodes < 1 or steps < 10 or image_size < 16:
@@ -346,10 +450,18 @@ def run_localization_ate(
             "image_size": image_size,
             "graph_only": graph_only,
             "config": {p: c.model_dump(mode="json") for p, c in cfgs.items()},
+            "numerics": numeric_environment(),
         }
     )
+    fingerprint = _fingerprint(result.settings)
+    done = _load_episodes(out_dir, fingerprint, resume) if out_dir is not None else {}
     for preset in presets:
         for ep in range(n_episodes):
+            if (preset, ep) in done:
+                result.episodes.append(done[(preset, ep)])
+                if progress is not None:
+                    progress(preset, ep, done[(preset, ep)])
+                continue
             t0 = time.perf_counter()
             house_seed = seed * 1000 + ep
             rec = record_episode(preset, house_seed, steps, image_size)
@@ -372,6 +484,15 @@ def run_localization_ate(
                 collisions=rec.collisions,
                 seconds=time.perf_counter() - t0,
             )
+            if out_dir is not None:
+                atomic_write_json(
+                    _episode_path(out_dir, preset, ep),
+                    {
+                        "format_version": EPISODE_FORMAT_VERSION,
+                        "fingerprint": fingerprint,
+                        "episode": asdict(e),
+                    },
+                )
             result.episodes.append(e)
             if progress is not None:
                 progress(preset, ep, e)
@@ -473,7 +594,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--outliers", nargs="+", type=float, default=[0.0, 0.1, 0.3])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--size", type=int, default=128, help="depth image side (pixels)")
-    ap.add_argument("--out", type=Path, default=None, help="folder for results.json / table.md")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for results.json / table.md and the finished episodes (episodes/)",
+    )
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="take the episodes already in --out (same settings) instead of running them",
+    )
     ap.add_argument(
         "--before",
         action="store_true",
@@ -519,6 +650,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         progress=progress,
         configs=cfgs,
         graph_only=args.graph_only,
+        out_dir=args.out,
+        resume=args.resume,
     )
     table = res.to_markdown()
     print(table)

@@ -173,7 +173,8 @@ class OpenClipBackbone(nn.Module):
         return out
 
     def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
-        """trunk = everything of the CLIP model but the projections (text tower included)."""
+        """trunk = the visual tower without its projection; the text tower is not in any group
+        (it stays frozen: prompts are encoded once, without ``tproj``)."""
         proj = {id(p) for p in [*self.vproj.parameters(), *self.tproj.parameters()]}
         visual: Any = self.clip.visual
         trunk = [p for p in visual.parameters() if id(p) not in proj]

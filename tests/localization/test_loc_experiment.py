@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -58,6 +59,55 @@ def test_tiny_localization_ate_run() -> None:
     state: dict = {}
     near = np.full((16, 16), 0.3, np.float32)
     assert explore_action(near, False, np.random.default_rng(0), state) in ("left", "right")
+
+
+def test_a_stopped_run_resumes_from_its_episode_files(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments import localization_ate as exp
+    from semreg.errors import ConfigError, FormatError
+
+    def run(image_size: int = 32, resume: bool = False) -> exp.LocalizationAteResult:
+        return exp.run_localization_ate(
+            n_episodes=2,
+            steps=30,
+            presets=("seed_noisy",),
+            outlier_fractions=(0.0, 0.3),
+            image_size=image_size,
+            out_dir=tmp_path,
+            graph_only=True,
+            resume=resume,
+        )
+
+    full = run()
+    files = sorted(p.name for p in (tmp_path / "episodes").iterdir())
+    assert files == ["seed_noisy_000.json", "seed_noisy_001.json"]
+    assert full.settings["numerics"]["numpy"] == np.__version__
+    # a run stopped after episode 0: drop episode 1's file, resume; only episode 1 is recorded
+    (tmp_path / "episodes" / "seed_noisy_001.json").unlink()
+    recorded: list[int] = []
+    real = exp.record_episode
+
+    def spy(preset: str, house_seed: int, steps: int, size: int) -> exp.Recording:
+        recorded.append(house_seed)
+        return real(preset, house_seed, steps, size)
+
+    monkeypatch.setattr(exp, "record_episode", spy)
+    again = run(resume=True)
+    assert recorded == [1]
+    assert [e.ate for e in again.episodes] == [e.ate for e in full.episodes]
+    assert again.episodes[0].seconds == full.episodes[0].seconds  # taken, not re-run
+    # refused before anything runs: no --resume, other settings, a broken file
+    recorded.clear()
+    with pytest.raises(ConfigError, match="resume"):
+        run()
+    with pytest.raises(ConfigError, match="other settings"):
+        run(image_size=48, resume=True)
+    (tmp_path / "episodes" / "seed_noisy_000.json").write_text("{")
+    with pytest.raises(FormatError):
+        run(resume=True)
+    assert recorded == []
 
 
 def test_actuation_only_uses_the_planar_backend() -> None:
