@@ -250,7 +250,7 @@ class PoseGraph:
         max_parked: int = 100,
         parked_cycle_steps: int = 60,
         parked_confirm_chi2: float = CHI2_3DOF_99,
-        repark_removed: bool = False,
+        repark_removed: bool = True,
     ) -> None:
         p0 = as_pose(initial_pose, "initial_pose").reshape(3)
         if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:

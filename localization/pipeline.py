@@ -257,7 +257,7 @@ class GraphConfig(_Section):
     max_parked: int = 100
     parked_cycle_steps: int = 60
     parked_confirm_chi2: float = 11.345
-    repark_removed: bool = False
+    repark_removed: bool = True
     report_covariance: bool = True
 
 

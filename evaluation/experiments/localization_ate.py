@@ -528,16 +528,16 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     odometer calibration is on; ``actuation_only`` reports the bare command while LoCoBot
     actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
-    and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`
-    and gives a closure GNC removes one more chance in the parked pool (``repark_removed``:
-    with 30 % false closures house 4006 lost two true closures to an early batch check).
-    Both use :data:`PLANAR_DRIFT_SCALE`."""
+    and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`.
+    Both use :data:`PLANAR_DRIFT_SCALE` and the graph's default second chance for closures
+    GNC removes (``GraphConfig.repark_removed``: with 30 % false closures house 4006 lost
+    two true closures to an early batch check)."""
     if preset == "actuation_only":
         return LocalizerConfig(
             icp={"backend": "planar"},
             planar=PLANAR_SETTING,
             calibration={"enabled": False},
-            graph={"drift_scale": PLANAR_DRIFT_SCALE, "repark_removed": True},
+            graph={"drift_scale": PLANAR_DRIFT_SCALE},
             loop=ACTUATION_LOOP_SETTING,
             noise={
                 "prior_xy": 0.05,
