@@ -239,30 +239,35 @@ def run_episode(
 EPISODE_FORMAT_VERSION = 1
 
 
-def numeric_environment() -> dict[str, Any]:
-    """What the floating-point results depend on besides the code and the seed: numpy and
-    scipy versions, numpy's SIMD extensions and the BLAS kernel OpenBLAS picked for this CPU
-    (None when it cannot be asked). The planar odometry's small linear solves go through BLAS,
-    and kernels with and without FMA round differently: house 1004 (``seed_noisy``) gives
-    0.070 m planar odometry with OpenBLAS's Haswell kernel and 0.046 m with its Sandybridge
-    one (``OPENBLAS_CORETYPE``), the same code and recording."""
-    import scipy
-
-    core: str | None = None
-    libs = glob.glob(os.path.join(os.path.dirname(np.__file__) + ".libs", "*openblas*.so*"))
-    for lib in libs:
+def _openblas_core(package_dir: str) -> str | None:
+    """The kernel name the OpenBLAS shipped in ``<package>.libs`` picked, or None."""
+    for lib in sorted(glob.glob(os.path.join(package_dir + ".libs", "*openblas*.so*"))):
         try:
             dll = ctypes.CDLL(lib)
         except OSError:
             continue
-        for name in ("scipy_openblas_get_corename64_", "openblas_get_corename64_"):
+        for name in (
+            "scipy_openblas_get_corename64_",
+            "scipy_openblas_get_corename",
+            "openblas_get_corename64_",
+            "openblas_get_corename",
+        ):
             fn = getattr(dll, name, None)
             if fn is not None:
                 fn.restype = ctypes.c_char_p
-                core = fn().decode()
-                break
-        if core is not None:
-            break
+                return str(fn().decode())
+    return None
+
+
+def numeric_environment() -> dict[str, Any]:
+    """What the floating-point results depend on besides the code and the seed: numpy and
+    scipy versions, numpy's AVX-512 extensions and the BLAS kernel each one's OpenBLAS picked
+    for this CPU (None when it cannot be asked). The planar odometry's small linear solves go
+    through BLAS, and kernels with and without FMA / AVX-512 round differently: house 1004
+    (``seed_noisy``) gives 0.046 m planar odometry with OpenBLAS's SkylakeX kernel and 0.070
+    m with its Haswell one (``OPENBLAS_CORETYPE``), the same code and recording."""
+    import scipy
+
     simd: list[str] = []
     try:
         from numpy._core._multiarray_umath import __cpu_features__
@@ -273,7 +278,8 @@ def numeric_environment() -> dict[str, Any]:
     return {
         "numpy": np.__version__,
         "scipy": scipy.__version__,
-        "blas_core": core,
+        "blas_core": _openblas_core(os.path.dirname(np.__file__)),
+        "scipy_blas_core": _openblas_core(os.path.dirname(scipy.__file__)),
         "avx512": simd,
     }
 
@@ -634,25 +640,31 @@ def main(argv: Sequence[str] | None = None) -> int:
             flush=True,
         )
 
-    cfgs = None
-    if args.before or args.set:
-        cfgs = {}
-        for p in args.presets:
-            c = default_experiment_config(p)
-            cfgs[p] = with_overrides(earlier_settings(c) if args.before else c, args.set)
-    res = run_localization_ate(
-        args.episodes,
-        args.steps,
-        args.presets,
-        args.outliers,
-        args.seed,
-        args.size,
-        progress=progress,
-        configs=cfgs,
-        graph_only=args.graph_only,
-        out_dir=args.out,
-        resume=args.resume,
-    )
+    import sys
+
+    try:  # bad settings, overrides or output folder: one line and exit code 2, nothing run
+        cfgs = None
+        if args.before or args.set:
+            cfgs = {}
+            for p in args.presets:
+                c = default_experiment_config(p)
+                cfgs[p] = with_overrides(earlier_settings(c) if args.before else c, args.set)
+        res = run_localization_ate(
+            args.episodes,
+            args.steps,
+            args.presets,
+            args.outliers,
+            args.seed,
+            args.size,
+            progress=progress,
+            configs=cfgs,
+            graph_only=args.graph_only,
+            out_dir=args.out,
+            resume=args.resume,
+        )
+    except ValueError as exc:  # semreg's and localization's typed errors are ValueErrors
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     table = res.to_markdown()
     print(table)
     if args.out is not None:

@@ -104,6 +104,9 @@ def test_a_stopped_run_resumes_from_its_episode_files(
         run()
     with pytest.raises(ConfigError, match="other settings"):
         run(image_size=48, resume=True)
+    # the CLI says so in one line and exits with 2
+    argv = ["--episodes", "2", "--steps", "30", "--presets", "seed_noisy", "--size", "32"]
+    assert exp.main([*argv, "--graph-only", "--out", str(tmp_path)]) == 2
     (tmp_path / "episodes" / "seed_noisy_000.json").write_text("{")
     with pytest.raises(FormatError):
         run(resume=True)
