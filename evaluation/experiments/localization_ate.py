@@ -34,6 +34,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -44,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from localization import CameraModel, Localizer, LocalizerConfig
-from localization.errors import LocalizationConfigError
+from localization.errors import LocalizationConfigError, LocalizationError
 from localization.geometry import se2_between, se2_integrate, wrap_angle
 from localization.odometry import OdometryStep
 from localization.pipeline import PLANAR_SETTING, make_odometry
@@ -416,6 +417,39 @@ class LocalizationAteResult:
         }
 
 
+def _run_one(
+    preset: str,
+    seed: int,
+    ep: int,
+    steps: int,
+    image_size: int,
+    config: LocalizerConfig,
+    outlier_fractions: Sequence[float],
+    graph_only: bool,
+) -> EpisodeAte:
+    """Record and run episode ``ep`` of ``seed`` (house ``seed * 1000 + ep``)."""
+    t0 = time.perf_counter()
+    house_seed = seed * 1000 + ep
+    rec = record_episode(preset, house_seed, steps, image_size)
+    rng = np.random.default_rng([seed, ep, 99])
+    trajs, injected, kept, n_lc, fb = run_episode(rec, config, outlier_fractions, rng, graph_only)
+    return EpisodeAte(
+        preset=preset,
+        episode=ep,
+        house_seed=house_seed,
+        steps=steps,
+        backend=config.icp.backend,
+        ate={m: ate(t, rec.poses).rmse for m, t in trajs.items()},
+        ate_aligned={m: ate(t, rec.poses, align=True).rmse for m, t in trajs.items()},
+        loop_closures=n_lc,
+        injected=injected,
+        false_kept=kept,
+        icp_fallbacks=fb,
+        collisions=rec.collisions,
+        seconds=time.perf_counter() - t0,
+    )
+
+
 def run_localization_ate(
     n_episodes: int = 20,
     steps: int = 500,
@@ -463,42 +497,20 @@ def run_localization_ate(
     done = _load_episodes(out_dir, fingerprint, resume) if out_dir is not None else {}
     for preset in presets:
         for ep in range(n_episodes):
-            if (preset, ep) in done:
-                result.episodes.append(done[(preset, ep)])
-                if progress is not None:
-                    progress(preset, ep, done[(preset, ep)])
-                continue
-            t0 = time.perf_counter()
-            house_seed = seed * 1000 + ep
-            rec = record_episode(preset, house_seed, steps, image_size)
-            rng = np.random.default_rng([seed, ep, 99])
-            trajs, injected, kept, n_lc, fb = run_episode(
-                rec, cfgs[preset], outlier_fractions, rng, graph_only
-            )
-            e = EpisodeAte(
-                preset=preset,
-                episode=ep,
-                house_seed=house_seed,
-                steps=steps,
-                backend=cfgs[preset].icp.backend,
-                ate={m: ate(t, rec.poses).rmse for m, t in trajs.items()},
-                ate_aligned={m: ate(t, rec.poses, align=True).rmse for m, t in trajs.items()},
-                loop_closures=n_lc,
-                injected=injected,
-                false_kept=kept,
-                icp_fallbacks=fb,
-                collisions=rec.collisions,
-                seconds=time.perf_counter() - t0,
-            )
-            if out_dir is not None:
-                atomic_write_json(
-                    _episode_path(out_dir, preset, ep),
-                    {
-                        "format_version": EPISODE_FORMAT_VERSION,
-                        "fingerprint": fingerprint,
-                        "episode": asdict(e),
-                    },
+            e = done.get((preset, ep))
+            if e is None:
+                e = _run_one(
+                    preset, seed, ep, steps, image_size, cfgs[preset], outlier_fractions, graph_only
                 )
+                if out_dir is not None:
+                    atomic_write_json(
+                        _episode_path(out_dir, preset, ep),
+                        {
+                            "format_version": EPISODE_FORMAT_VERSION,
+                            "fingerprint": fingerprint,
+                            "episode": asdict(e),
+                        },
+                    )
             result.episodes.append(e)
             if progress is not None:
                 progress(preset, ep, e)
@@ -640,15 +652,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             flush=True,
         )
 
-    import sys
+    from semreg.errors import SemregError
 
-    try:  # bad settings, overrides or output folder: one line and exit code 2, nothing run
-        cfgs = None
+    # bad input (overrides, settings, an output folder without --resume, another run's files)
+    # is reported in one line with exit code 2; the run's checks raise it before any episode
+    cfgs = None
+    try:
         if args.before or args.set:
             cfgs = {}
             for p in args.presets:
                 c = default_experiment_config(p)
                 cfgs[p] = with_overrides(earlier_settings(c) if args.before else c, args.set)
+    except ValueError as exc:  # with_overrides: malformed item or a bad key / value
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
         res = run_localization_ate(
             args.episodes,
             args.steps,
@@ -662,7 +680,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             out_dir=args.out,
             resume=args.resume,
         )
-    except ValueError as exc:  # semreg's and localization's typed errors are ValueErrors
+    except (SemregError, LocalizationError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     table = res.to_markdown()
