@@ -38,6 +38,7 @@ metres a :class:`PoseCorrection` is returned so the map layer can re-fuse keyfra
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Sequence
@@ -230,6 +231,14 @@ class PoseGraph:
             the re-admissions: a false closure that a short cycle cannot tell from a true one
             would otherwise come back, cost an iSAM2 update and move the estimate, at every
             later check (house 5005's did at three, each time removed again).
+        condense_batch: the batch check solves only for pose 0 and the closures' end poses,
+            each odometry stretch between them composed into one factor
+            (:meth:`_condensed_batch`; the full graph when anchors make the odometry more
+            than a chain). The batch re-solve is the step cost that grows most with the
+            episode; at 2000 steps this makes the slowest check 2.9–3.2× faster
+            (``benchmarks/localization_long.py``). Off by default: GNC's path depends on the
+            problem it is given, and in 1 of the experiment's 400 episodes it kept a lone
+            false closure that the full check removes (docs/results/localization.md).
     """
 
     def __init__(
@@ -251,6 +260,7 @@ class PoseGraph:
         parked_cycle_steps: int = 60,
         parked_confirm_chi2: float = CHI2_3DOF_99,
         repark_removed: bool = True,
+        condense_batch: bool = False,
     ) -> None:
         p0 = as_pose(initial_pose, "initial_pose").reshape(3)
         if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:
@@ -285,6 +295,7 @@ class PoseGraph:
             )
         self.parked_confirm_chi2 = parked_confirm_chi2
         self.repark_removed = bool(repark_removed)
+        self.condense_batch = bool(condense_batch)
         self.min_drift_ratio = min_drift_ratio
         self.pcm_chi2 = pcm_chi2
         self.pcm_online_fraction = pcm_online_fraction
@@ -338,8 +349,9 @@ class PoseGraph:
 
     def estimate(self) -> FloatArray:
         """Current estimates (N, 3) of all poses (index = key), recomputed from iSAM2."""
-        values = self._isam.calculateEstimate()
-        est = np.array([self._pose_of(values, k) for k in range(self.n_poses)])
+        # extractPose2 reads every pose in C++, in key order (keys are 0..N-1); a Python
+        # loop over the poses was the largest per-step cost that grew with the episode
+        est = np.ascontiguousarray(gtsam.utilities.extractPose2(self._isam.calculateEstimate()))
         self._estimate.replace(est)
         return est
 
@@ -361,8 +373,10 @@ class PoseGraph:
         drift accumulated between the two poses), in x_j's tangent space."""
         self._check_key(i, "i")
         self._check_key(j, "j")
-        values = self._isam.calculateEstimate()
-        jac = self._between_jacobians(i, j, np.zeros(3), np.eye(3), values)
+        values = self._values_of(i, j)
+        # linearised where the between error is zero: at any other measurement the Logmap's
+        # Jacobian bends the propagation (the identity gave 10-25 % off in x, y over 31 steps)
+        jac = self._between_jacobians(i, j, self._relative(values, i, j), np.eye(3), values)
         return jac[0]
 
     # ------------------------------------------------------------------------------ updates
@@ -437,7 +451,7 @@ class PoseGraph:
         self._check_closure_keys(i, j)
         z = as_pose(measured, "measured").reshape(3)
         cov = as_covariance(covariance, "loop-closure covariance")
-        values = self._isam.calculateEstimate()
+        values = self._values_of(i, j)
         rel_cov, err = self._between_jacobians(i, j, z, cov, values)
         rel_cov = rel_cov * self.drift_scale
         total = rel_cov + cov
@@ -454,7 +468,8 @@ class PoseGraph:
         """Largest eigenvalue of the scaled drift covariance between poses i and j whitened
         by the closure ``covariance`` (3, 3): how much more uncertain the graph's relative
         pose is than the closure (1 = equally, in the most uncertain direction)."""
-        self.check_loop_closure(i, j, (0.0, 0.0, 0.0), covariance)
+        self._check_closure_keys(i, j)
+        self.check_loop_closure(i, j, self._relative(self._values_of(i, j), i, j), covariance)
         return self._last_drift_ratio
 
     def consistency_with_active(
@@ -667,15 +682,18 @@ class PoseGraph:
             active = sorted([c for c in active if c in keep] + readmitted)
         if not active:
             return GncReport([], inconsistent, {}, pcm_correction, inconsistent)
-        graph, idx = self.batch_graph(robust=False)
-        # start from the odometry chain: an estimate already bent by a false closure can
-        # make GNC's convex start accept it (and reject the true ones)
-        values = gtsam.Values()
-        pose = _pose2(self._initial_pose)
-        values.insert(0, pose)
-        for key, step in enumerate(self._deltas, start=1):
-            pose = pose.compose(_pose2(step))
-            values.insert(key, pose)
+        if self.condense_batch and self._is_chain():
+            graph, idx, values = self._condensed_batch(active)
+        else:
+            graph, idx = self.batch_graph(robust=False)
+            # start from the odometry chain: an estimate already bent by a false closure can
+            # make GNC's convex start accept it (and reject the true ones)
+            values = gtsam.Values()
+            pose = _pose2(self._initial_pose)
+            values.insert(0, pose)
+            for key, step in enumerate(self._deltas, start=1):
+                pose = pose.compose(_pose2(step))
+                values.insert(key, pose)
         params = gtsam.GncLMParams()
         params.setKnownInliers(list(range(graph.size() - len(idx))))
         params.setVerbosityGNC(gtsam.GncLMParams.Verbosity.SILENT)
@@ -699,10 +717,59 @@ class PoseGraph:
         )
 
     # ------------------------------------------------------------------------------ helpers
+    def _is_chain(self) -> bool:
+        """Whether the odometry factors are one factor per step (no anchors)."""
+        return len(self._odometry) == len(self._deltas)
+
+    def _condensed_batch(
+        self, closure_ids: list[int]
+    ) -> tuple[gtsam.NonlinearFactorGraph, list[int], gtsam.Values]:
+        """The batch problem on pose 0 and the closures' end poses only: each stretch of
+        odometry between two consecutive such keys becomes one between factor, its steps
+        composed and their covariances carried to its end (``Σ ← Ad(d⁻¹) Σ Ad(d⁻¹)ᵀ + Σ_d``,
+        GTSAM's right-hand tangent convention). The inner poses of a stretch have no other
+        factor, so this is the full problem with them marginalised at the chain (exact for
+        the linearised problem); the closures' factors, in id order, come last, their indices
+        returned as by :meth:`batch_graph`. Needs a pure chain (:meth:`_is_chain`).
+        Returns (graph, closure factor indices, initial values: the stretches composed from
+        pose 0, i.e. the odometry chain)."""
+        recs = [self.loop_closures[c] for c in closure_ids]
+        keys = sorted({0, *(r.i for r in recs), *(r.j for r in recs)})
+        g = gtsam.NonlinearFactorGraph()
+        g.add(gtsam.PriorFactorPose2(0, _pose2(self._initial_pose), _gaussian(self._prior_cov)))
+        values = gtsam.Values()
+        pose = _pose2(self._initial_pose)
+        values.insert(0, pose)
+        for a, b in itertools.pairwise(keys):
+            z = gtsam.Pose2()
+            cov = np.zeros((3, 3))
+            for e in self._odometry[a:b]:  # edge k - 1 is the step k - 1 → k
+                d = _pose2(e.measured)
+                ad = d.inverse().AdjointMap()
+                cov = ad @ cov @ ad.T + e.covariance
+                z = z.compose(d)
+            g.add(gtsam.BetweenFactorPose2(a, b, z, _gaussian(0.5 * (cov + cov.T))))
+            pose = pose.compose(z)
+            values.insert(b, pose)
+        idx = []
+        for r in recs:
+            idx.append(g.size())
+            g.add(gtsam.BetweenFactorPose2(r.i, r.j, _pose2(r.measured), _gaussian(r.covariance)))
+        return g, idx, values
+
     @staticmethod
-    def _pose_of(values: gtsam.Values, k: int) -> list[float]:
-        p = values.atPose2(k)
-        return [p.x(), p.y(), p.theta()]
+    def _relative(values: gtsam.Values, i: int, j: int) -> FloatArray:
+        """Pose j in pose i's frame (3,) at ``values``."""
+        r = values.atPose2(int(i)).between(values.atPose2(int(j)))
+        return np.array([r.x(), r.y(), r.theta()])
+
+    def _values_of(self, *keys: int) -> gtsam.Values:
+        """The current estimates of ``keys`` only: iSAM2 solves for a single variable the way
+        it solves for all (the same delta), without retracting every pose."""
+        values = gtsam.Values()
+        for k in dict.fromkeys(int(k) for k in keys):  # a key once, in order
+            values.insert(k, self._isam.calculateEstimatePose2(k))
+        return values
 
     def _check_key(self, k: int, name: str) -> None:
         if not isinstance(k, int | np.integer) or not 0 <= int(k) < self.n_poses:

@@ -258,6 +258,7 @@ class GraphConfig(_Section):
     parked_cycle_steps: int = 60
     parked_confirm_chi2: float = 11.345
     repark_removed: bool = True
+    condense_batch: bool = False
     report_covariance: bool = True
 
 

@@ -138,3 +138,98 @@ def test_bad_updates_raise_and_leave_graph_unchanged() -> None:
     k = g.add_odometry((0.1, 0.0, 0.0), ODO_COV)
     assert k == n
     np.testing.assert_allclose(g.latest(), se2_compose(est[-1], (0.1, 0.0, 0.0)), atol=1e-6)
+
+
+def test_estimate_reads_every_pose_in_key_order() -> None:
+    truth = _square_loop(laps=1)
+    g, _ = _noisy_graph(truth, seed=5)
+    g.add_loop_closure(0, len(truth) - 1, se2_between(truth[0], truth[-1]), LC_COV)
+    values = g.isam.calculateEstimate()
+    one_by_one = np.array(
+        [
+            [values.atPose2(k).x(), values.atPose2(k).y(), values.atPose2(k).theta()]
+            for k in range(g.n_poses)
+        ]
+    )
+    est = g.estimate()
+    assert est.flags.c_contiguous  # the experiment's sums then round as before
+    np.testing.assert_array_equal(est, one_by_one)
+    np.testing.assert_array_equal(g.latest(), one_by_one[-1])
+
+
+def _two_graphs_with_closures(condense: bool) -> tuple[PoseGraph, list[int], list[int]]:
+    truth = _square_loop(laps=3)
+    rng = np.random.default_rng(11)
+    d = se2_between(truth[:-1], truth[1:]) + rng.normal(0, [0.02, 0.02, 0.01], (len(truth) - 1, 3))
+    g = PoseGraph(truth[0], condense_batch=condense)
+    for step in d:
+        g.add_odometry(step, ODO_COV)
+    period = 44
+    true_ids = []
+    for j in range(period, len(truth), 5):
+        dec = g.add_loop_closure(j - period, j, se2_between(truth[j - period], truth[j]), LC_COV)
+        assert dec.closure_id is not None
+        true_ids.append(dec.closure_id)
+    false_ids = []
+    for i, j in ((3, 70), (20, 120), (50, 101)):
+        dec = g.add_loop_closure(i, j, (0.4, -0.3, 0.8), LC_COV, gate=False)
+        assert dec.accepted and dec.closure_id is not None
+        false_ids.append(dec.closure_id)
+    return g, true_ids, false_ids
+
+
+def test_condensed_batch_check_decides_as_the_full_one() -> None:
+    full, true_ids, false_ids = _two_graphs_with_closures(condense=False)
+    cond, _, _ = _two_graphs_with_closures(condense=True)
+    active = [c for c, r in enumerate(cond.loop_closures) if r.active]
+    graph, idx, values = cond._condensed_batch(active)
+    assert idx == list(range(graph.size() - len(active), graph.size()))
+    keys = {
+        0,
+        *(cond.loop_closures[c].i for c in active),
+        *(cond.loop_closures[c].j for c in active),
+    }
+    # prior + one factor per stretch between consecutive keys + the closures
+    assert graph.size() == 1 + (len(keys) - 1) + len(active) and values.size() == len(keys)
+    assert graph.size() < full.batch_graph()[0].size()
+    rep_full = full.verify_loop_closures()
+    rep_cond = cond.verify_loop_closures()
+    assert set(false_ids) <= set(rep_full.removed)
+    assert not set(true_ids) & set(rep_full.removed)
+    assert rep_cond.kept == rep_full.kept and rep_cond.removed == rep_full.removed
+    for c, w in rep_full.weights.items():
+        assert rep_cond.weights[c] == pytest.approx(w, abs=1e-6)
+    np.testing.assert_allclose(cond.estimate(), full.estimate(), atol=1e-9)
+
+
+def test_condensed_stretch_carries_the_chain_marginal() -> None:
+    truth = _square_loop(laps=1)
+    g, _ = _noisy_graph(truth, seed=2)
+    a, b = 7, 38
+    drift = g.relative_covariance(a, b)  # iSAM2's joint marginal, before any closure
+    dec = g.add_loop_closure(a, b, se2_between(truth[a], truth[b]), LC_COV, gate=False)
+    assert dec.closure_id is not None
+    graph, idx, _ = g._condensed_batch([dec.closure_id])
+    assert idx == [3]  # prior, 0 -> a, a -> b, then the closure
+    stretch = graph.at(2)
+    assert isinstance(stretch, gtsam.BetweenFactorPose2)
+    assert list(stretch.keys()) == [a, b]
+    noise = stretch.noiseModel()
+    assert isinstance(noise, gtsam.noiseModel.Gaussian)
+    cov = np.asarray(noise.covariance())
+    np.testing.assert_allclose(cov, drift, rtol=1e-6, atol=1e-12)
+    chain = g.odometry_chain()
+    z = stretch.measured()
+    measured = np.array([z.x(), z.y(), z.theta()], dtype=np.float64)
+    np.testing.assert_allclose(measured, np.asarray(se2_between(chain[a], chain[b])), atol=1e-12)
+
+
+def test_condensed_batch_needs_a_chain() -> None:
+    g = PoseGraph(condense_batch=True)
+    cov = np.eye(3) * 1e-4
+    g.add_odometry((0.1, 0.0, 0.0), cov)
+    assert g._is_chain()
+    g.add_odometry((0.1, 0.0, 0.0), cov, [(0, (0.2, 0.0, 0.0), cov)])
+    assert not g._is_chain()  # an anchor: the batch check solves the full graph
+    dec = g.add_loop_closure(0, 2, (0.2, 0.0, 0.0), cov, gate=False)
+    assert g.verify_loop_closures().kept == [dec.closure_id]
