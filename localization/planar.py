@@ -282,6 +282,21 @@ def merge_scans_labelled(
     )
 
 
+def _length(v: FloatArray) -> FloatArray:
+    """Euclidean length over the last axis of 2-vectors (..., 2): the sum ``x² + y²`` that
+    ``np.linalg.norm(v, axis=-1)`` forms, so the same bits, without its slow length-2
+    reduction (a third of :func:`vertical_scan`'s time)."""
+    x, y = v[..., 0], v[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
+def _wrap(theta: float) -> float:
+    """:func:`~localization.geometry.wrap_angle` of one float, in Python floats: the same
+    floor-mod semantics (IEEE fmod, then the divisor's sign), so the same bits."""
+    w = (theta + math.pi) % (2.0 * math.pi) - math.pi
+    return w + 2.0 * math.pi if w <= -math.pi else w
+
+
 def _rot(theta: float) -> FloatArray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s], [s, c]])
@@ -301,7 +316,7 @@ def vertical_scan(
     vert = np.zeros_like(band)
     if base.shape[0] >= 3:
         dz = np.abs(z[2:] - z[:-2])
-        dxy = np.linalg.norm(xy[2:] - xy[:-2], axis=-1)
+        dxy = _length(xy[2:] - xy[:-2])
         vert[1:-1] = (dxy < 0.3 * dz) & valid[2:] & valid[:-2]
     ok = band & vert
     b = params.tangent_baseline
@@ -310,8 +325,8 @@ def vertical_scan(
     if base.shape[1] > 2 * b:
         t[:, b:-b] = xy[:, 2 * b :] - xy[:, : -2 * b]
         good[:, b:-b] = ok[:, b:-b] & ok[:, 2 * b :] & ok[:, : -2 * b]
-    rng = np.linalg.norm(xy, axis=-1)
-    lt = np.linalg.norm(t, axis=-1)
+    rng = _length(xy)
+    lt = _length(t)
     # a tangent much longer than the pixel footprint spans a depth edge, not a surface
     good &= (lt > 1e-9) & (lt < (0.1 * rng + 0.02) * b)
     p = xy[good]
@@ -741,16 +756,21 @@ def align_point_to_line(
         res = np.einsum("ij,ij->i", n, pw - q)
         rmse = float(np.sqrt(np.mean(res**2)))
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        dp = np.stack([-s * ps[:, 0] - c * ps[:, 1], c * ps[:, 0] - s * ps[:, 1]], axis=1)
-        jac = np.stack([n[:, 0], n[:, 1], np.einsum("ij,ij->i", n, dp)], axis=1)
+        # the same arithmetic as stacking the columns, without the per-iteration stacks
+        jac = np.empty((len(res), 3))
+        jac[:, :2] = n
+        jac[:, 2] = n[:, 0] * (-s * ps[:, 0] - c * ps[:, 1]) + n[:, 1] * (
+            c * ps[:, 0] - s * ps[:, 1]
+        )
         wt = 1.0 / (1.0 + (res / p.kernel) ** 2)
-        info = k2 * (jac * wt[:, None]).T @ jac
-        grad = k2 * (jac * wt[:, None]).T @ res
+        jw = jac * wt[:, None]
+        info = k2 * jw.T @ jac
+        grad = k2 * jw.T @ res
         e = pose - mu
-        e[2] = float(wrap_angle(e[2]))
+        e[2] = _wrap(float(e[2]))
         step = -np.linalg.lstsq(info + prior_info, grad + prior_info @ e, rcond=None)[0]
         pose = pose + step
-        pose[2] = float(wrap_angle(pose[2]))
+        pose[2] = _wrap(float(pose[2]))
         gate = max(p.min_gate, gate * 0.7)
         if np.abs(step).max() < 1e-6 and gate <= p.min_gate:
             break

@@ -9,7 +9,13 @@ from scipy.spatial import cKDTree
 
 from localization import Localizer, LocalizerConfig
 from localization.errors import DepthError, LocalizationConfigError, PoseError
-from localization.geometry import CameraModel, se2_between, se2_compose, se2_integrate
+from localization.geometry import (
+    CameraModel,
+    se2_between,
+    se2_compose,
+    se2_integrate,
+    wrap_angle,
+)
 from localization.odometry import (
     SOURCE_ICP,
     SOURCE_ICP_PARTIAL,
@@ -23,7 +29,9 @@ from localization.pipeline import PLANAR_SETTING, make_odometry
 from localization.planar import (
     PlanarParams,
     PlanarScanOdometry,
+    _length,
     _widen_by_rivals,
+    _wrap,
     correlative_search,
     merge_scans,
     vertical_scan,
@@ -501,3 +509,18 @@ def test_widening_counts_each_separate_basin_once() -> None:
     np.testing.assert_allclose(out, cov + np.outer(far, far) + np.outer(other, other))
     # above the ratio: ignored
     np.testing.assert_allclose(_widen_by_rivals(cov, [(other, 1.01)], 1.0), cov)
+
+
+def test_scalar_wrap_and_length_give_numpys_bits() -> None:
+    rng = np.random.default_rng(4)
+    angles = np.concatenate(
+        [
+            rng.uniform(-20.0, 20.0, 2000),
+            np.array([0.0, -0.0, np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 2 * np.pi, 1e-300]),
+            np.nextafter(np.pi, 0.0) * np.array([1.0, -1.0]),
+        ]
+    )
+    for a in angles:
+        assert _wrap(float(a)) == float(wrap_angle(a)), a
+    v = rng.normal(0.0, 3.0, (7, 5, 2))
+    np.testing.assert_array_equal(_length(v), np.linalg.norm(v, axis=-1))
