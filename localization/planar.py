@@ -749,12 +749,14 @@ def align_point_to_line(
     k2 = p.info_scale / p.kernel**2
     for _ in range(p.max_iterations):
         w, idx, ok = _correspondences(scan, pose, target_normals, tree, gate, p.normal_agreement)
-        frac = float(ok.mean()) if len(ok) else 0.0
-        if ok.sum() < p.min_points:
+        # the count and sum that ndarray.mean forms, without its wrapper (same values)
+        matched = int(np.count_nonzero(ok))
+        frac = matched / len(ok) if len(ok) else 0.0
+        if matched < p.min_points:
             return mu.copy(), np.zeros((3, 3)), frac, math.inf
         q, n, pw, ps = target_points[idx[ok]], target_normals[idx[ok]], w[ok], scan.points[ok]
         res = np.einsum("ij,ij->i", n, pw - q)
-        rmse = float(np.sqrt(np.mean(res**2)))
+        rmse = math.sqrt(float(np.sum(res * res)) / len(res))
         c, s = math.cos(pose[2]), math.sin(pose[2])
         # the same arithmetic as stacking the columns, without the per-iteration stacks
         jac = np.empty((len(res), 3))
