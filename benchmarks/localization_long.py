@@ -27,6 +27,7 @@ import numpy as np
 
 from localization import Localizer
 from localization.pipeline import make_odometry
+from localization.trajectory import ate
 
 
 def _python_estimate(loc: Localizer) -> np.ndarray:
@@ -90,7 +91,7 @@ def run_preset(preset: str, steps: int, size: int, house: int) -> list[tuple[str
         raise AssertionError("estimate() differs from the per-pose read")
     t_new = _best_of(loc.graph.estimate)
     t_old = _best_of(lambda: _python_estimate(loc))
-    ate = float(np.sqrt(np.mean(np.sum((loc.trajectory()[:, :2] - rec.poses[:, :2]) ** 2, 1))))
+    rmse = ate(loc.trajectory(), rec.poses).rmse
     active = sum(c.active for c in loc.graph.loop_closures)
     return [
         (f"[{preset}] episode", f"house {house}, {n - 1} steps, {size}x{size}"),
@@ -124,7 +125,7 @@ def run_preset(preset: str, steps: int, size: int, house: int) -> list[tuple[str
             f"[{preset}] estimate() of {n} poses: extractPose2 / per-pose read",
             f"{1e3 * t_new:.2f} / {1e3 * t_old:.2f} ms (ratio {t_old / t_new:.1f})",
         ),
-        (f"[{preset}] closures active, ATE", f"{active}, {ate:.3f} m"),
+        (f"[{preset}] closures active, ATE", f"{active}, {rmse:.3f} m"),
     ]
 
 

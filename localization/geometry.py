@@ -33,6 +33,14 @@ def wrap_angle(theta: ArrayLike) -> FloatArray:
     return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 
+def wrap_angle_float(theta: float) -> float:
+    """:func:`wrap_angle` of one float in Python floats, for hot scalar paths: the same
+    floor-mod (IEEE fmod, then the divisor's sign), so the same bits, without numpy's
+    per-call overhead."""
+    w = (theta + math.pi) % (2.0 * math.pi) - math.pi
+    return w + 2.0 * math.pi if w <= -math.pi else w
+
+
 def as_pose(pose: ArrayLike, name: str = "pose") -> FloatArray:
     """Validate a pose / delta array of shape (..., 3) = (x [m], y [m], theta [rad]).
 

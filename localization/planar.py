@@ -90,6 +90,7 @@ from localization.geometry import (
     se2_within,
     voxel_downsample,
     wrap_angle,
+    wrap_angle_float,
 )
 from localization.odometry import (
     SOURCE_ICP,
@@ -288,13 +289,6 @@ def _length(v: FloatArray) -> FloatArray:
     reduction (a third of :func:`vertical_scan`'s time)."""
     x, y = v[..., 0], v[..., 1]
     return np.sqrt(x * x + y * y)
-
-
-def _wrap(theta: float) -> float:
-    """:func:`~localization.geometry.wrap_angle` of one float, in Python floats: the same
-    floor-mod semantics (IEEE fmod, then the divisor's sign), so the same bits."""
-    w = (theta + math.pi) % (2.0 * math.pi) - math.pi
-    return w + 2.0 * math.pi if w <= -math.pi else w
 
 
 def _rot(theta: float) -> FloatArray:
@@ -769,10 +763,10 @@ def align_point_to_line(
         info = k2 * jw.T @ jac
         grad = k2 * jw.T @ res
         e = pose - mu
-        e[2] = _wrap(float(e[2]))
+        e[2] = wrap_angle_float(float(e[2]))
         step = -np.linalg.lstsq(info + prior_info, grad + prior_info @ e, rcond=None)[0]
         pose = pose + step
-        pose[2] = _wrap(float(pose[2]))
+        pose[2] = wrap_angle_float(float(pose[2]))
         gate = max(p.min_gate, gate * 0.7)
         if np.abs(step).max() < 1e-6 and gate <= p.min_gate:
             break

@@ -22,6 +22,7 @@ from localization.geometry import (
     transform_points,
     voxel_downsample,
     wrap_angle,
+    wrap_angle_float,
 )
 from localization.synthetic import BoxWorld
 
@@ -162,3 +163,16 @@ def test_package_imports_without_semreg() -> None:
         "assert not any(m.startswith('semreg') for m in sys.modules)\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_wrap_angle_float_gives_wrap_angles_bits() -> None:
+    rng = np.random.default_rng(4)
+    angles = np.concatenate(
+        [
+            rng.uniform(-20.0, 20.0, 2000),
+            np.array([0.0, -0.0, np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 2 * np.pi, 1e-300]),
+            np.nextafter(np.pi, 0.0) * np.array([1.0, -1.0]),
+        ]
+    )
+    for a in angles:
+        assert wrap_angle_float(float(a)) == float(wrap_angle(a)), a

@@ -157,7 +157,7 @@ def test_estimate_reads_every_pose_in_key_order() -> None:
     np.testing.assert_array_equal(g.latest(), one_by_one[-1])
 
 
-def _two_graphs_with_closures(condense: bool) -> tuple[PoseGraph, list[int], list[int]]:
+def _graph_with_closures(condense: bool) -> tuple[PoseGraph, list[int], list[int]]:
     truth = _square_loop(laps=3)
     rng = np.random.default_rng(11)
     d = se2_between(truth[:-1], truth[1:]) + rng.normal(0, [0.02, 0.02, 0.01], (len(truth) - 1, 3))
@@ -179,8 +179,8 @@ def _two_graphs_with_closures(condense: bool) -> tuple[PoseGraph, list[int], lis
 
 
 def test_condensed_batch_check_decides_as_the_full_one() -> None:
-    full, true_ids, false_ids = _two_graphs_with_closures(condense=False)
-    cond, _, _ = _two_graphs_with_closures(condense=True)
+    full, true_ids, false_ids = _graph_with_closures(condense=False)
+    cond, _, _ = _graph_with_closures(condense=True)
     active = [c for c, r in enumerate(cond.loop_closures) if r.active]
     graph, idx, values = cond._condensed_batch(active)
     assert idx == list(range(graph.size() - len(active), graph.size()))

@@ -9,13 +9,7 @@ from scipy.spatial import cKDTree
 
 from localization import Localizer, LocalizerConfig
 from localization.errors import DepthError, LocalizationConfigError, PoseError
-from localization.geometry import (
-    CameraModel,
-    se2_between,
-    se2_compose,
-    se2_integrate,
-    wrap_angle,
-)
+from localization.geometry import CameraModel, se2_between, se2_compose, se2_integrate
 from localization.odometry import (
     SOURCE_ICP,
     SOURCE_ICP_PARTIAL,
@@ -31,7 +25,6 @@ from localization.planar import (
     PlanarScanOdometry,
     _length,
     _widen_by_rivals,
-    _wrap,
     correlative_search,
     merge_scans,
     vertical_scan,
@@ -511,16 +504,6 @@ def test_widening_counts_each_separate_basin_once() -> None:
     np.testing.assert_allclose(_widen_by_rivals(cov, [(other, 1.01)], 1.0), cov)
 
 
-def test_scalar_wrap_and_length_give_numpys_bits() -> None:
-    rng = np.random.default_rng(4)
-    angles = np.concatenate(
-        [
-            rng.uniform(-20.0, 20.0, 2000),
-            np.array([0.0, -0.0, np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 2 * np.pi, 1e-300]),
-            np.nextafter(np.pi, 0.0) * np.array([1.0, -1.0]),
-        ]
-    )
-    for a in angles:
-        assert _wrap(float(a)) == float(wrap_angle(a)), a
-    v = rng.normal(0.0, 3.0, (7, 5, 2))
+def test_length_gives_numpys_bits() -> None:
+    v = np.random.default_rng(4).normal(0.0, 3.0, (7, 5, 2))
     np.testing.assert_array_equal(_length(v), np.linalg.norm(v, axis=-1))
