@@ -109,6 +109,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         acfg = LocalizerConfig(icp={"backend": "planar"}, planar=PLANAR_SETTING)
     cloc = Localizer(ccfg, cam, (0.0, 0.0, 0.0))
     t_cfull = _timed(cloc.step, depths, odo)
+    # the same with the window map the seed_noisy setting used before the persistent map
+    wd = ccfg.model_dump()
+    wd["planar"] = {**wd["planar"], "map_radius": 0.0}
+    wloc = Localizer(LocalizerConfig(**wd), cam, (0.0, 0.0, 0.0))
+    t_wfull = _timed(wloc.step, depths, odo)
     a_depths, a_odo, a_cam, a_source = _frames(args.size, n, "actuation_only")
     aloc = Localizer(acfg, a_cam, (0.0, 0.0, 0.0))
     t_afull = _timed(aloc.step, a_depths, a_odo)
@@ -149,6 +154,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             "Localizer.step pose_graph, experiment setting (seed_noisy), median / p90",
             f"{ms(t_cfull):.2f} / {ms(t_cfull, 90):.2f} ms",
         ),
+        (
+            "  the same with the window map (map_radius 0), median / p90",
+            f"{ms(t_wfull):.2f} / {ms(t_wfull, 90):.2f} ms",
+        ),
+        ("  persistent / window map full step time (median)", f"{ms(t_cfull) / ms(t_wfull):.2f}"),
         (
             f"  experiment setting (actuation_only; {a_source}), median / p90",
             f"{ms(t_afull):.2f} / {ms(t_afull, 90):.2f} ms",

@@ -180,6 +180,9 @@ class PlanarConfig(_Section):
     anchors: int = PlanarParams.anchors
     anchor_inflation: float = PlanarParams.anchor_inflation
     anchor_split: bool = PlanarParams.anchor_split
+    map_radius: float = PlanarParams.map_radius
+    map_block: float = PlanarParams.map_block
+    map_cell_scans: int = PlanarParams.map_cell_scans
 
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)

@@ -64,6 +64,18 @@ keyframes instead of only to the previous pose. Measured in docs/results/localiz
 some houses (the long-range closures that recover a gross odometry error stop arriving), so
 the experiment does not use it.
 
+Persistent map (``map_radius`` > 0, off by default): the window map forgets a room about
+20 steps after it was seen, so every return to it is registered against the odometry's own
+recent, drifted copy. The persistent map (:class:`PersistentScanMap`) keeps one grid for
+the whole run instead, and the local map is its cells within ``map_radius`` of the pose —
+KISS-ICP's voxel map behaves the same way, which is why its drift stays bounded where the
+window's grows. Two rules keep the first copy of a wall the one that counts: a cell stops
+averaging after ``map_cell_scans`` scans, and a scan cell new to the grid is dropped when a
+mapped point within ``map_block`` has an agreeing normal (that wall is mapped, and the scan's
+copy carries the drift since). New cells are tested against the current local map only, so a
+wall beyond ``map_radius`` may be mapped twice. The map grows with the area seen, not with
+time (about 5 000 cells, under 1 MB, after a 500-step episode of the simulator's houses).
+
 Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
 is the first frame's base frame; poses (x [m], y [m], θ [rad]).
 """
@@ -144,7 +156,11 @@ class PlanarParams:
     factor to the previous pose keeps only the prior's information (the scan's goes to the
     anchors), without it the step's own covariance stays and the anchors come on top. A
     step whose covariance was widened by rivals reports none, and no later step anchors to
-    a keyframe before it.
+    a keyframe before it. ``map_radius`` > 0 replaces the window by a persistent map (module
+    docstring, "Persistent map"): every keyframe's scan enters one grid that never forgets,
+    its cells within ``map_radius`` (m) of the pose form the local map; a cell averages the
+    first ``map_cell_scans`` keyframes that see it, and a scan cell within ``map_block`` (m)
+    of a mapped point whose normal agrees is not added as a new cell. 0 = the window map.
     """
 
     voxel: float = 0.03
@@ -177,6 +193,9 @@ class PlanarParams:
     anchors: int = 0
     anchor_inflation: float = 1.0
     anchor_split: bool = True
+    map_radius: float = 0.0
+    map_block: float = 0.10
+    map_cell_scans: int = 5
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
@@ -210,6 +229,21 @@ class PlanarParams:
         if not all(math.isfinite(v) and v >= 0 for v in self.seed_tolerance):
             raise LocalizationConfigError(
                 f"seed_tolerance must be finite (m, rad) >= 0: {self.seed_tolerance}"
+            )
+        if not (math.isfinite(self.map_radius) and self.map_radius >= 0):
+            raise LocalizationConfigError(
+                f"map_radius must be finite and >= 0 (0 = window map): {self.map_radius}"
+            )
+        if not (math.isfinite(self.map_block) and self.map_block >= 0):
+            raise LocalizationConfigError(f"map_block must be finite and >= 0: {self.map_block}")
+        if not isinstance(self.map_cell_scans, int) or self.map_cell_scans < 1:
+            raise LocalizationConfigError(
+                f"map_cell_scans must be an int >= 1, got {self.map_cell_scans!r}"
+            )
+        if self.map_radius > 0 and self.anchors:
+            raise LocalizationConfigError(
+                "anchors need the window map (map_radius = 0): the persistent map's cells "
+                "do not belong to one keyframe"
             )
 
 
@@ -281,6 +315,117 @@ def merge_scans_labelled(
     return _grid_merge_labelled(
         np.concatenate(pts), np.concatenate(nrm), np.concatenate(wts), voxel, lab
     )
+
+
+class PersistentScanMap:
+    """A planar map that keeps every wall it has seen, in the odometry frame (module
+    docstring, "Persistent map").
+
+    Cells of a ``voxel`` grid hold weighted sums of points and normals. A keyframe's scan
+    updates the cells it falls into while they hold fewer than ``cell_scans`` scans; a scan
+    cell that is new to the grid is dropped when a mapped point within ``block`` (m) has a
+    normal agreeing to at least ``normal_agreement`` (cosine) — that wall is mapped already,
+    and the scan's copy of it carries the drift since it was first seen. :meth:`local` gives
+    the cells near a pose as a :class:`Scan2D`.
+    """
+
+    def __init__(
+        self, voxel: float, block: float, cell_scans: int, normal_agreement: float
+    ) -> None:
+        self.voxel, self.block = float(voxel), float(block)
+        self.cell_scans, self.normal_agreement = int(cell_scans), float(normal_agreement)
+        self._index: dict[int, int] = {}
+        self._sw = np.zeros(0)
+        self._sp = np.zeros((0, 2))
+        self._sn = np.zeros((0, 2))
+        self._count = np.zeros(0, np.int64)
+        self._m = 0
+
+    def __len__(self) -> int:
+        return self._m
+
+    def _reserve(self, m: int) -> None:
+        if m <= len(self._sw):
+            return
+        size = max(m, 2 * len(self._sw), 1024)
+        for name in ("_sw", "_sp", "_sn", "_count"):
+            old = getattr(self, name)
+            new = np.zeros((size, *old.shape[1:]), old.dtype)
+            new[: len(old)] = old
+            setattr(self, name, new)
+
+    def add(
+        self,
+        scan: Scan2D,
+        pose: FloatArray,
+        blocker: tuple[FloatArray, FloatArray, cKDTree] | None = None,
+    ) -> None:
+        """Merge ``scan`` (base frame) placed at ``pose`` (3,, odometry frame). ``blocker``:
+        mapped points (K, 2), unit normals (K, 2) and their k-d tree that new cells are tested
+        against (the odometry passes its current local map; None = no test)."""
+        if len(scan) == 0:
+            return
+        r = _rot(float(pose[2]))
+        p = scan.points @ r.T + np.asarray(pose[:2], float)
+        n = scan.normals @ r.T
+        w = scan.weights
+        k = np.floor(p / self.voxel).astype(np.int64)
+        keys, inv = np.unique(k[:, 0] * 2_000_003 + k[:, 1], return_inverse=True)
+        m = len(keys)
+        # weighted bincounts are float64; asarray only tells the type checker so (no copy)
+        sw = np.asarray(np.bincount(inv, w, m), np.float64)
+        sp = np.asarray(
+            np.stack([np.bincount(inv, w * p[:, 0], m), np.bincount(inv, w * p[:, 1], m)], 1),
+            np.float64,
+        )
+        sn = np.asarray(
+            np.stack([np.bincount(inv, w * n[:, 0], m), np.bincount(inv, w * n[:, 1], m)], 1),
+            np.float64,
+        )
+        get = self._index.get
+        idx = np.array([get(key, -1) for key in keys.tolist()], np.int64)
+        old = idx >= 0
+        upd = idx[old]
+        room = self._count[upd] < self.cell_scans
+        upd, src = upd[room], np.flatnonzero(old)[room]
+        self._sw[upd] += sw[src]
+        self._sp[upd] += sp[src]
+        self._sn[upd] += sn[src]
+        self._count[upd] += 1
+        new = np.flatnonzero(~old)
+        if blocker is not None and len(new) and len(blocker[0]):
+            _, normals, tree = blocker
+            means = sp[new] / sw[new, None]
+            ln = _length(sn[new])
+            unit = sn[new] / np.maximum(ln, 1e-300)[:, None]
+            d, i = tree.query(means, distance_upper_bound=self.block)
+            hit = np.isfinite(d)
+            agree = np.zeros(len(new), bool)
+            agree[hit] = np.einsum("ij,ij->i", unit[hit], normals[i[hit]]) >= self.normal_agreement
+            new = new[~(hit & agree)]
+        if len(new) == 0:
+            return
+        start = self._m
+        self._reserve(start + len(new))
+        end = start + len(new)
+        self._sw[start:end] = sw[new]
+        self._sp[start:end] = sp[new]
+        self._sn[start:end] = sn[new]
+        self._count[start:end] = 1
+        self._index.update(zip(keys[new].tolist(), range(start, end), strict=True))
+        self._m = end
+
+    def local(self, pose: FloatArray, radius: float) -> Scan2D:
+        """The cells whose mean lies within ``radius`` (m) of ``pose`` (3,): weighted means of
+        points and unit normals, summed weights; cells whose normals disagree are left out
+        (as in :func:`merge_scans`). In the cells' creation order."""
+        m = self._m
+        sw = self._sw[:m]
+        pts = self._sp[:m] / sw[:, None]
+        ln = _length(self._sn[:m])
+        off = pts - np.asarray(pose[:2], float)
+        ok = (off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1] <= radius * radius) & (ln > 0.5 * sw)
+        return Scan2D(pts[ok], self._sn[:m][ok] / ln[ok, None], sw[ok])
 
 
 def _length(v: FloatArray) -> FloatArray:
@@ -376,6 +521,12 @@ class PlanarScanOdometry:
         self._started = False
         self._keyframes: list[tuple[FloatArray, Scan2D, int]] = []  # pose, scan, frame
         self._map: tuple[FloatArray, FloatArray, cKDTree] | None = None
+        pp = self.params
+        self._persistent = (
+            PersistentScanMap(pp.voxel, pp.map_block, pp.map_cell_scans, pp.normal_agreement)
+            if pp.map_radius > 0
+            else None
+        )
         self._map_frames = np.zeros(0, np.int64)  # per map point: its heaviest keyframe's frame
         self._frame = 0  # index of the next frame (step or advance)
         self._anchor_floor = 0  # anchors only to keyframes of this frame or later
@@ -397,6 +548,12 @@ class PlanarScanOdometry:
 
     # ---------------------------------------------------------------------------- map
     def _rebuild(self) -> None:
+        if self._persistent is not None:
+            pose, scan, _ = self._keyframes[-1]
+            self._persistent.add(scan, pose, self._map)
+            m = self._persistent.local(pose, self.params.map_radius)
+            self._map = (m.points, m.normals, cKDTree(m.points)) if len(m) else None
+            return
         kfs = self._keyframes[-self.params.window :]
         scans, poses = [k[1] for k in kfs], [k[0] for k in kfs]
         if self.params.anchors:

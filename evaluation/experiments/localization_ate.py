@@ -537,17 +537,48 @@ ACTUATION_LOOP_SETTING: dict[str, float] = {
 }
 
 
+#: ``seed_noisy`` planar map: the persistent map (``PlanarParams.map_radius``) instead of the
+#: last 20 keyframes, so the odometry re-registers against a room's first map when it comes
+#: back, as KISS-ICP's voxel map does. The window map forgets a room after about 20 steps;
+#: in houses where KISS-ICP's ATE was a third of the planar odometry's, the planar heading
+#: drift accumulated while KISS-ICP's stayed bounded (house 14: planar 0.157 m, KISS-ICP
+#: 0.037 m with larger per-step errors). Seed 3: odometry 0.196 → 0.076 m (docs/results).
+SEED_NOISY_MAP_SETTING: dict[str, float] = {"map_radius": 8.0}
+
+#: ``seed_noisy`` drift scale of the closure gate and PCM, with the persistent map: the
+#: map-anchored odometry's error between two poses that see the same room stays at a few
+#: centimetres however many steps apart they are, where the steps' independent covariances
+#: grow without bound; at :data:`PLANAR_DRIFT_SCALE` the gate let in verified closures far
+#: worse than the odometry (house 9: one 0.27 m off where the odometry's relative pose was
+#: 0.014 m off; graph 0.108 m against the odometry's 0.036). Graph replays of 70 episodes:
+#: episodes worse than their own odometry by > 10 % 19 (2.0) → 14 (0.5) → 9 (0.25) → 0 (0.1),
+#: graph mean 0.069 → 0.061 m at 0.25 (docs/results).
+SEED_NOISY_DRIFT_SCALE = 0.25
+
+#: ``seed_noisy`` reported-motion prior before the odometer calibration has samples: the
+#: pose sensor over-reports every turn by 0.0157 rad, the same sign on every step, which the
+#: library's per-step σ (0.01 + 0.1·|Δθ| rad) treats as independent noise, so the MAP step
+#: takes a third of the bias wherever the scan's heading information is weak (house 3001: 14
+#: partial turns in a 2 m-wide room, −0.3 to −0.85° each; with the true motion as the prior
+#: the odometry's ATE is 0.038 m instead of 0.154). Once calibrated the prior's σ is the
+#: calibration's own and this setting no longer applies.
+SEED_NOISY_PRIOR_SETTING: dict[str, float] = {"prior_theta": 0.03, "prior_theta_per_rad": 0.3}
+
+
 def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     """The Localizer settings the experiment uses (chosen on seed-0 episodes, see
     docs/results/localization.md): the planar point-to-line backend with
     ``localization.pipeline.PLANAR_SETTING`` (the correlative search as a second start), with
     the reported motion's covariance matched to the preset's odometry source.
     ``seed_noisy`` reports the executed motion through a biased pose sensor, so the online
-    odometer calibration is on; ``actuation_only`` reports the bare command while LoCoBot
+    odometer calibration is on, with :data:`SEED_NOISY_PRIOR_SETTING` before it has samples,
+    and the planar odometry keeps a persistent map (:data:`SEED_NOISY_MAP_SETTING`);
+    ``actuation_only`` reports the bare command while LoCoBot
     actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
     and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`.
-    Both use :data:`PLANAR_DRIFT_SCALE` and the graph's default second chance for closures
+    ``actuation_only`` uses :data:`PLANAR_DRIFT_SCALE`, ``seed_noisy``
+    :data:`SEED_NOISY_DRIFT_SCALE`; both take the graph's default second chance for closures
     GNC removes (``GraphConfig.repark_removed``: with 30 % false closures house 4006 lost
     two true closures to an early batch check)."""
     if preset == "actuation_only":
@@ -567,9 +598,10 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
         )
     return LocalizerConfig(
         icp={"backend": "planar"},
-        planar=PLANAR_SETTING,
+        planar={**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING},
         calibration={"enabled": True},
-        graph={"drift_scale": PLANAR_DRIFT_SCALE},
+        graph={"drift_scale": SEED_NOISY_DRIFT_SCALE},
+        noise=SEED_NOISY_PRIOR_SETTING,
     )
 
 

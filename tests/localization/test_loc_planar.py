@@ -21,8 +21,10 @@ from localization.odometry import (
 )
 from localization.pipeline import PLANAR_SETTING, make_odometry
 from localization.planar import (
+    PersistentScanMap,
     PlanarParams,
     PlanarScanOdometry,
+    Scan2D,
     _length,
     _widen_by_rivals,
     correlative_search,
@@ -507,3 +509,104 @@ def test_widening_counts_each_separate_basin_once() -> None:
 def test_length_gives_numpys_bits() -> None:
     v = np.random.default_rng(4).normal(0.0, 3.0, (7, 5, 2))
     np.testing.assert_array_equal(_length(v), np.linalg.norm(v, axis=-1))
+
+
+def _box_scan(pose: tuple[float, float, float] = (-1.5, -1.3, 0.0)) -> Scan2D:
+    """The box world's walls seen from ``pose`` (outside the central box), base frame."""
+    cam = CameraModel.from_hfov(64)
+    cp = CloudParams(stride=1)
+    base, valid = depth_to_base_grid(BoxWorld().render_depth(pose, cam), cam, cp)
+    return vertical_scan(base, valid, cp.z_band, PlanarParams())
+
+
+def _blocker(m: PersistentScanMap, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, cKDTree]:
+    loc = m.local(pose, 100.0)
+    return loc.points, loc.normals, cKDTree(loc.points)
+
+
+def test_persistent_map_keeps_the_first_copy_of_a_wall() -> None:
+    scan, pose = _box_scan(), np.zeros(3)
+    m = PersistentScanMap(voxel=0.03, block=0.10, cell_scans=5, normal_agreement=0.7)
+    m.add(scan, pose)
+    first = m.local(pose, 100.0)
+    n = len(m)
+    assert n == len(first) > 50
+    # the same walls seen again from a pose 4 cm off (drift): no second copy of them
+    drifted = np.array([0.04, -0.03, 0.0])
+    m.add(scan, drifted, _blocker(m, pose))
+    assert len(m) == n
+    # without the test the drifted copy is added beside the first
+    free = PersistentScanMap(voxel=0.03, block=0.0, cell_scans=5, normal_agreement=0.7)
+    free.add(scan, pose)
+    free.add(scan, drifted, _blocker(free, pose))
+    assert len(free) > 1.5 * n
+    # a wall first seen from elsewhere is new: it is added
+    behind = np.array([0.0, 0.0, np.pi])
+    m.add(_box_scan((-1.5, -1.3, np.pi)), behind, _blocker(m, pose))
+    assert len(m) > 1.5 * n
+
+
+def test_persistent_map_cells_average_at_most_cell_scans_scans() -> None:
+    scan, pose = _box_scan(), np.zeros(3)
+    m = PersistentScanMap(voxel=0.03, block=0.10, cell_scans=2, normal_agreement=0.7)
+    for _ in range(3):
+        m.add(scan, pose, _blocker(m, pose) if len(m) else None)
+    once = merge_scans([scan], [pose], 0.03)
+    got = m.local(pose, 100.0)
+    np.testing.assert_allclose(np.sort(got.weights), np.sort(2 * once.weights), rtol=1e-12)
+    np.testing.assert_allclose(
+        got.points[np.lexsort(got.points.T[::-1])],
+        once.points[np.lexsort(once.points.T[::-1])],
+        atol=1e-12,
+    )
+
+
+def test_persistent_map_local_is_the_cells_within_the_radius() -> None:
+    scan, pose = _box_scan(), np.zeros(3)
+    m = PersistentScanMap(voxel=0.03, block=0.10, cell_scans=5, normal_agreement=0.7)
+    m.add(scan, pose)
+    every = m.local(pose, 100.0)
+    r = np.hypot(every.points[:, 0], every.points[:, 1])
+    radius = float(np.median(r))
+    near = m.local(pose, radius)
+    assert len(near) == int(np.sum(r <= radius)) and 0 < len(near) < len(every)
+    assert np.all(np.hypot(near.points[:, 0], near.points[:, 1]) <= radius)
+    assert len(m.local(np.array([50.0, 0.0, 0.0]), 5.0)) == 0
+    np.testing.assert_allclose(np.linalg.norm(every.normals, axis=1), 1.0)
+
+
+def test_persistent_map_odometry_does_not_map_a_revisited_room_twice(
+    box_episode: Episode,
+) -> None:
+    ep = box_episode
+    half = (len(ep.depths) - 1) // 2  # the episode is two laps of the same loop
+    odo = PlanarScanOdometry(ep.camera, params=PlanarParams(map_radius=8.0))
+    est = [ep.poses[0]]
+    sizes = []
+    for k, d in enumerate(ep.depths):
+        r = odo.step(d, ep.odometry[k - 1] if k else np.zeros(3))
+        if k:
+            est.append(se2_compose(est[-1], r.delta))
+        sizes.append(len(odo._persistent))  # type: ignore[arg-type]
+    est_a = np.array(est)
+    assert _rmse(est_a, ep.poses) < 0.03
+    # the second lap sees the first lap's walls: the map barely grows
+    assert sizes[-1] - sizes[half] < 0.1 * sizes[half]
+    again = _run(
+        PlanarScanOdometry(ep.camera, params=PlanarParams(map_radius=8.0)), ep, ep.odometry
+    )
+    np.testing.assert_array_equal(again, est_a)  # deterministic
+
+
+def test_persistent_map_settings_are_validated() -> None:
+    for bad in (
+        {"map_radius": -1.0},
+        {"map_radius": float("nan")},
+        {"map_block": -0.1},
+        {"map_cell_scans": 0},
+        {"map_radius": 8.0, "anchors": 3},
+    ):
+        with pytest.raises(LocalizationConfigError):
+            PlanarParams(**bad)
+        with pytest.raises(LocalizationConfigError):
+            LocalizerConfig(planar=bad)
