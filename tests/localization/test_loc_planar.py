@@ -580,22 +580,18 @@ def test_persistent_map_odometry_does_not_map_a_revisited_room_twice(
 ) -> None:
     ep = box_episode
     half = (len(ep.depths) - 1) // 2  # the episode is two laps of the same loop
-    odo = PlanarScanOdometry(ep.camera, params=PlanarParams(map_radius=8.0))
-    est = [ep.poses[0]]
-    sizes = []
-    for k, d in enumerate(ep.depths):
-        r = odo.step(d, ep.odometry[k - 1] if k else np.zeros(3))
-        if k:
-            est.append(se2_compose(est[-1], r.delta))
-        sizes.append(len(odo._persistent))  # type: ignore[arg-type]
-    est_a = np.array(est)
-    assert _rmse(est_a, ep.poses) < 0.03
+    params = PlanarParams(map_radius=8.0)
+    lap = PlanarScanOdometry(ep.camera, params=params)
+    first = Episode(ep.camera, ep.poses[: half + 1], ep.odometry[:half], ep.depths[: half + 1])
+    _run(lap, first, first.odometry)
+    both = PlanarScanOdometry(ep.camera, params=params)
+    est = _run(both, ep, ep.odometry)
+    assert _rmse(est, ep.poses) < 0.03
+    assert lap._persistent is not None and both._persistent is not None
     # the second lap sees the first lap's walls: the map barely grows
-    assert sizes[-1] - sizes[half] < 0.1 * sizes[half]
-    again = _run(
-        PlanarScanOdometry(ep.camera, params=PlanarParams(map_radius=8.0)), ep, ep.odometry
-    )
-    np.testing.assert_array_equal(again, est_a)  # deterministic
+    assert len(both._persistent) - len(lap._persistent) < 0.1 * len(lap._persistent)
+    again = _run(PlanarScanOdometry(ep.camera, params=params), ep, ep.odometry)
+    np.testing.assert_array_equal(again, est)  # deterministic
 
 
 def test_persistent_map_settings_are_validated() -> None:
