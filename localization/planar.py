@@ -271,22 +271,44 @@ def _grid_merge_labelled(
     (``labels`` (N,) per input point; None: an empty array)."""
     if len(p) == 0:
         return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)), np.zeros(0, np.int64)
-    k = np.floor(p / voxel).astype(np.int64)
-    key = k[:, 0] * 2_000_003 + k[:, 1]
-    u, inv = np.unique(key, return_inverse=True)
-    m = len(u)
-    sw = np.bincount(inv, w, m)
-    pts = np.stack([np.bincount(inv, w * p[:, 0], m), np.bincount(inv, w * p[:, 1], m)], 1)
-    nn = np.stack([np.bincount(inv, w * n[:, 0], m), np.bincount(inv, w * n[:, 1], m)], 1)
-    ln = np.linalg.norm(nn, axis=1)
-    # a cell whose normals disagree (a corner, both sides of a thin board) has no line
-    ok = ln > 0.5 * sw
-    merged = Scan2D(pts[ok] / sw[ok, None], nn[ok] / ln[ok, None], sw[ok])
+    _, inv, sw, sp, sn = _cell_sums(p, n, w, voxel)
+    merged, ok = _cell_scan(sw, sp, sn)
     if labels is None:
         return merged, np.zeros(0, np.int64)
     order = np.lexsort((w, inv))  # by cell, then by weight: each cell's heaviest point last
-    last = np.searchsorted(inv[order], np.arange(m), side="right") - 1
+    last = np.searchsorted(inv[order], np.arange(len(sw)), side="right") - 1
     return merged, np.asarray(labels)[order[last]][ok]
+
+
+def _cell_sums(
+    p: FloatArray, n: FloatArray, w: FloatArray, voxel: float
+) -> tuple[NDArray[np.int64], NDArray[np.intp], FloatArray, FloatArray, FloatArray]:
+    """Points (N, 2), normals (N, 2) and weights (N,) summed per cell of a ``voxel`` grid →
+    (the cells' keys (M,), sorted; each input's cell (N,); Σw (M,); Σw·p (M, 2); Σw·n (M, 2))."""
+    k = np.floor(p / voxel).astype(np.int64)
+    keys, inv = np.unique(k[:, 0] * 2_000_003 + k[:, 1], return_inverse=True)
+    m = len(keys)
+    # weighted bincounts are float64; astype(copy=False) only says so to the type checker
+    sw = np.bincount(inv, w, m).astype(np.float64, copy=False)
+    sp = np.stack([np.bincount(inv, w * p[:, 0], m), np.bincount(inv, w * p[:, 1], m)], 1)
+    sn = np.stack([np.bincount(inv, w * n[:, 0], m), np.bincount(inv, w * n[:, 1], m)], 1)
+    return keys, inv, sw, sp.astype(np.float64, copy=False), sn.astype(np.float64, copy=False)
+
+
+def _cell_scan(sw: FloatArray, sp: FloatArray, sn: FloatArray) -> tuple[Scan2D, NDArray[np.bool_]]:
+    """Cell sums (:func:`_cell_sums`) → the cells' weighted means of points and unit normals
+    with their summed weights, and which cells they are (M,): a cell whose normals disagree
+    (a corner, both sides of a thin board) has no line and is left out."""
+    ln = _length(sn)
+    ok = ln > 0.5 * sw
+    return Scan2D(sp[ok] / sw[ok, None], sn[ok] / ln[ok, None], sw[ok]), ok
+
+
+def _placed(scan: Scan2D, pose: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """``scan``'s points and normals (N, 2) moved from its base frame to ``pose`` (3,)."""
+    q = np.asarray(pose, float)
+    r = _rot(float(q[2]))
+    return scan.points @ r.T + q[:2], scan.normals @ r.T
 
 
 def merge_scans(scans: list[Scan2D], poses: list[FloatArray], voxel: float) -> Scan2D:
@@ -303,12 +325,9 @@ def merge_scans_labelled(
     weighs most in its cell (``labels``: one int per scan; None: an empty array)."""
     if not scans:
         return Scan2D(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)), np.zeros(0, np.int64)
-    pts, nrm, wts = [], [], []
-    for pose, s in zip(poses, scans, strict=True):
-        r = _rot(float(pose[2]))
-        pts.append(s.points @ r.T + np.asarray(pose[:2]))
-        nrm.append(s.normals @ r.T)
-        wts.append(s.weights)
+    placed = [_placed(s, pose) for pose, s in zip(poses, scans, strict=True)]
+    pts, nrm = [q for q, _ in placed], [v for _, v in placed]
+    wts = [s.weights for s in scans]
     lab = None
     if labels is not None:
         lab = np.repeat(np.asarray(labels, np.int64), [len(s) for s in scans])
@@ -365,23 +384,8 @@ class PersistentScanMap:
         against (the odometry passes its current local map; None = no test)."""
         if len(scan) == 0:
             return
-        r = _rot(float(pose[2]))
-        p = scan.points @ r.T + np.asarray(pose[:2], float)
-        n = scan.normals @ r.T
-        w = scan.weights
-        k = np.floor(p / self.voxel).astype(np.int64)
-        keys, inv = np.unique(k[:, 0] * 2_000_003 + k[:, 1], return_inverse=True)
-        m = len(keys)
-        # weighted bincounts are float64; asarray only tells the type checker so (no copy)
-        sw = np.asarray(np.bincount(inv, w, m), np.float64)
-        sp = np.asarray(
-            np.stack([np.bincount(inv, w * p[:, 0], m), np.bincount(inv, w * p[:, 1], m)], 1),
-            np.float64,
-        )
-        sn = np.asarray(
-            np.stack([np.bincount(inv, w * n[:, 0], m), np.bincount(inv, w * n[:, 1], m)], 1),
-            np.float64,
-        )
+        p, n = _placed(scan, pose)
+        keys, _, sw, sp, sn = _cell_sums(p, n, scan.weights, self.voxel)
         get = self._index.get
         idx = np.array([get(key, -1) for key in keys.tolist()], np.int64)
         old = idx >= 0
@@ -420,12 +424,9 @@ class PersistentScanMap:
         points and unit normals, summed weights; cells whose normals disagree are left out
         (as in :func:`merge_scans`). In the cells' creation order."""
         m = self._m
-        sw = self._sw[:m]
-        pts = self._sp[:m] / sw[:, None]
-        ln = _length(self._sn[:m])
-        off = pts - np.asarray(pose[:2], float)
-        ok = (off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1] <= radius * radius) & (ln > 0.5 * sw)
-        return Scan2D(pts[ok], self._sn[:m][ok] / ln[ok, None], sw[ok])
+        off = self._sp[:m] / self._sw[:m, None] - np.asarray(pose[:2], float)
+        near = off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1] <= radius * radius
+        return _cell_scan(self._sw[:m][near], self._sp[:m][near], self._sn[:m][near])[0]
 
 
 def _length(v: FloatArray) -> FloatArray:
