@@ -109,9 +109,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         acfg = LocalizerConfig(icp={"backend": "planar"}, planar=PLANAR_SETTING)
     cloc = Localizer(ccfg, cam, (0.0, 0.0, 0.0))
     t_cfull = _timed(cloc.step, depths, odo)
-    # the same with the window map the seed_noisy setting used before the persistent map
+    # the same without the wall-direction heading (twelfth session), and with the window map
+    # and neither (the seed_noisy setting before the eleventh session)
+    nd = ccfg.model_dump()
+    nd["planar"] = {**nd["planar"], "wall_sigma": 0.0}
+    nloc = Localizer(LocalizerConfig(**nd), cam, (0.0, 0.0, 0.0))
+    t_nfull = _timed(nloc.step, depths, odo)
     wd = ccfg.model_dump()
-    wd["planar"] = {**wd["planar"], "map_radius": 0.0}
+    wd["planar"] = {**wd["planar"], "map_radius": 0.0, "wall_sigma": 0.0}
     wloc = Localizer(LocalizerConfig(**wd), cam, (0.0, 0.0, 0.0))
     t_wfull = _timed(wloc.step, depths, odo)
     a_depths, a_odo, a_cam, a_source = _frames(args.size, n, "actuation_only")
@@ -155,10 +160,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{ms(t_cfull):.2f} / {ms(t_cfull, 90):.2f} ms",
         ),
         (
-            "  the same with the window map (map_radius 0), median / p90",
+            "  the same without the wall-direction heading (wall_sigma 0), median / p90",
+            f"{ms(t_nfull):.2f} / {ms(t_nfull, 90):.2f} ms",
+        ),
+        (
+            "  with / without the wall-direction heading (median)",
+            f"{ms(t_cfull) / ms(t_nfull):.2f}",
+        ),
+        (
+            "  window map, no wall heading (before the eleventh session), median / p90",
             f"{ms(t_wfull):.2f} / {ms(t_wfull, 90):.2f} ms",
         ),
-        ("  persistent / window map full step time (median)", f"{ms(t_cfull) / ms(t_wfull):.2f}"),
+        (
+            "  experiment setting / window map full step time (median)",
+            f"{ms(t_cfull) / ms(t_wfull):.2f}",
+        ),
         (
             f"  experiment setting (actuation_only; {a_source}), median / p90",
             f"{ms(t_afull):.2f} / {ms(t_afull, 90):.2f} ms",

@@ -183,6 +183,9 @@ class PlanarConfig(_Section):
     map_radius: float = PlanarParams.map_radius
     map_block: float = PlanarParams.map_block
     map_cell_scans: int = PlanarParams.map_cell_scans
+    wall_sigma: float = PlanarParams.wall_sigma
+    wall_min_concentration: float = PlanarParams.wall_min_concentration
+    wall_gate: float = PlanarParams.wall_gate
 
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)

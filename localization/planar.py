@@ -76,6 +76,25 @@ copy carries the drift since). New cells are tested against the current local ma
 wall beyond ``map_radius`` may be mapped twice. The map grows with the area seen, not with
 time (about 5 000 cells, under 1 MB, after a 500-step episode of the simulator's houses).
 
+Wall directions (``wall_sigma`` > 0, off by default): indoor walls mostly meet at right
+angles, so the normals of a scan lie on one right-angle grid whose direction in the base
+frame, φ (:func:`wall_direction`, modulo 90°), is a measurement of the heading against the
+building: θ + φ is the same for every frame up to multiples of 90°. The first frame with a
+direction fixes the grid in the odometry frame (the first frame's heading is exact by
+definition); every later one updates the step's heading by a Kalman step, with the nearest
+grid line as the measurement, ``wall_sigma`` as its σ and the step's heading variance as the
+estimate's, before the scan enters the map — so the map, not only the trajectory, is built
+at the corrected heading. This bounds the heading drift that the scan-to-map registration
+leaves (the `seed_noisy` experiment, all 200 episodes: odometry mean ATE 0.074 → 0.060 m;
+house 6009, 2.9° mean heading error before, 0.184 → 0.098 m). The assumption fails in rooms
+whose walls are not at right angles: their scans either lack a concentrated direction (no
+update) or measure a grid off by more than ``wall_gate`` (no update); a single wall at an
+odd angle within the gate of a grid line pulls the heading by up to the gate, and a first
+direction that is off holds the whole run off by as much (house 7000: 2.4°). A correction
+applied in the graph instead (a heading prior per pose) was measured to make the trajectory
+worse: the odometry's positions were registered with its heading error, so correcting the
+heading alone moved them (docs/results/localization.md, twelfth session).
+
 Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
 is the first frame's base frame; poses (x [m], y [m], θ [rad]).
 """
@@ -161,6 +180,11 @@ class PlanarParams:
     its cells within ``map_radius`` (m) of the pose form the local map; a cell averages the
     first ``map_cell_scans`` keyframes that see it, and a scan cell within ``map_block`` (m)
     of a mapped point whose normal agrees is not added as a new cell. 0 = the window map.
+    ``wall_sigma`` > 0 (rad) turns on the wall-direction heading (module docstring, "Wall
+    directions"): a scan whose normals are at least ``wall_min_concentration`` concentrated
+    on one right-angle grid (|mean exp(4iα)|, 1 = every normal on it) measures the pose's
+    heading modulo 90° with this σ, against the first such frame's grid; an innovation
+    beyond ``wall_gate`` (rad) is ignored. 0 = off.
     """
 
     voxel: float = 0.03
@@ -196,6 +220,9 @@ class PlanarParams:
     map_radius: float = 0.0
     map_block: float = 0.10
     map_cell_scans: int = 5
+    wall_sigma: float = 0.0
+    wall_min_concentration: float = 0.8
+    wall_gate: float = 0.1
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
@@ -239,6 +266,18 @@ class PlanarParams:
         if not isinstance(self.map_cell_scans, int) or self.map_cell_scans < 1:
             raise LocalizationConfigError(
                 f"map_cell_scans must be an int >= 1, got {self.map_cell_scans!r}"
+            )
+        if not (math.isfinite(self.wall_sigma) and self.wall_sigma >= 0):
+            raise LocalizationConfigError(
+                f"wall_sigma must be finite and >= 0 (0 = off): {self.wall_sigma}"
+            )
+        if not 0 < self.wall_min_concentration <= 1:
+            raise LocalizationConfigError(
+                f"wall_min_concentration must be in (0, 1]: {self.wall_min_concentration}"
+            )
+        if not (math.isfinite(self.wall_gate) and 0 < self.wall_gate < math.pi / 4):
+            raise LocalizationConfigError(
+                f"wall_gate must be in (0, π/4) rad (half the grid's period): {self.wall_gate}"
             )
         if self.map_radius > 0 and self.anchors:
             raise LocalizationConfigError(
@@ -534,6 +573,7 @@ class PlanarScanOdometry:
         self._pending_cov = np.zeros((3, 3))
         self.calibration = OdometerCalibration(calibration) if calibration else None
         self.kiss_seed = kiss_seed
+        self._wall_grid: float | None = None  # the walls' direction in the odometry frame
 
     @property
     def pose(self) -> FloatArray:
@@ -546,6 +586,27 @@ class PlanarScanOdometry:
         if self._started:
             self._pose = se2_compose(self._pose, u)
         self._frame += 1
+
+    def _wall_update(self, pose: FloatArray, cov: FloatArray, phi: float) -> FloatArray:
+        """``pose`` (3,) in the odometry frame with its (3, 3) covariance there, its heading
+        updated by the one that the scan's wall direction ``phi`` (rad, base frame, modulo
+        π/2) measures against the grid (module docstring, "Wall directions")."""
+        if self._wall_grid is None:  # the first frame with a direction defines the grid
+            self._wall_grid = wrap_angle_float(pose[2] + phi)
+            return pose
+        quarter = math.pi / 2
+        z = self._wall_grid - phi
+        z += quarter * round((pose[2] - z) / quarter)  # the grid line nearest the estimate
+        nu = wrap_angle_float(z - pose[2])
+        if abs(nu) > self.params.wall_gate:
+            return pose
+        # the heading's Kalman step; the translation stays (moving it along its correlation
+        # with the heading, the full Kalman step, was measured worse: mean odometry ATE
+        # 0.100 against 0.091 m on 30 development houses, docs/results/localization.md)
+        gain = cov[2, 2] / (cov[2, 2] + self.params.wall_sigma**2)
+        out = pose.copy()
+        out[2] = wrap_angle_float(float(pose[2] + gain * nu))
+        return out
 
     # ---------------------------------------------------------------------------- map
     def _rebuild(self) -> None:
@@ -663,7 +724,10 @@ class PlanarScanOdometry:
         kiss_delta = self.kiss_seed.step(depth, prior).delta if self.kiss_seed else None
         spread = _normal_spread(scan)
         hp, pp = self.health_params, self.params
+        phi = wall_direction(scan, pp.wall_min_concentration) if pp.wall_sigma > 0 else None
         if not self._started:
+            if phi is not None:
+                self._wall_update(self._pose, np.zeros((3, 3)), phi)
             self._keyframes.append((self._pose.copy(), scan, self._frame))
             self._rebuild()
             self._started = True
@@ -785,6 +849,11 @@ class PlanarScanOdometry:
                         f"degenerate geometry: the scan constrains translation along "
                         f"({along[0]:.2f}, {along[1]:.2f}) less than the reported motion does"
                     )
+        if phi is not None:
+            # the heading variance: the registration's, or the reported motion's with what it
+            # carries from the steps since the last full registration
+            step_cov = cov if src != SOURCE_PRIOR else prior_cov + self._pending_cov
+            new_pose = self._wall_update(new_pose, r3 @ step_cov @ r3.T, phi)
         delta = se2_between(self._pose, new_pose)
         if src == SOURCE_ICP and fallback is None:
             if self.calibration is not None:
@@ -1018,6 +1087,26 @@ def register_scans(
         np.zeros((3, 3)),
         params or PlanarParams(),
     )
+
+
+#: A scan needs this many cells for its wall direction (fewer: one short wall segment,
+#: whose normals agree by construction).
+WALL_MIN_POINTS = 30
+
+
+def wall_direction(scan: Scan2D, min_concentration: float) -> float | None:
+    """Direction (rad, in (−π/4, π/4], base frame) of the right-angle grid the scan's
+    normals lie on — a normal at angle α votes exp(4iα), so walls 90° apart agree — or None
+    when the scan has fewer than :data:`WALL_MIN_POINTS` cells or the votes' concentration
+    |mean exp(4iα)| is below ``min_concentration`` (walls not at right angles, clutter).
+    A normal at angle α is on the grid when α − φ is a multiple of π/2."""
+    if len(scan) < WALL_MIN_POINTS:
+        return None
+    a = np.arctan2(scan.normals[:, 1], scan.normals[:, 0])
+    c = complex(np.mean(np.exp(4j * a)))
+    if abs(c) < min_concentration:
+        return None
+    return float(np.angle(c)) / 4
 
 
 def _normal_spread(scan: Scan2D) -> float:

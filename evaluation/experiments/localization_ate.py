@@ -545,6 +545,14 @@ ACTUATION_LOOP_SETTING: dict[str, float] = {
 #: 0.037 m with larger per-step errors). Seed 3: odometry 0.196 → 0.076 m (docs/results).
 SEED_NOISY_MAP_SETTING: dict[str, float] = {"map_radius": 8.0}
 
+#: ``seed_noisy`` wall-direction heading (``localization.planar``, "Wall directions"): the
+#: persistent map bounds the drift in a mapped room, but a heading error taken in while a
+#: room is first mapped stays in its map (house 6009: 2.9° mean heading error, 0.184 m).
+#: The simulator's walls meet at right angles, so a scan's wall direction measures the
+#: heading; σ 0.5° (the per-frame error against the truth was 0.52–0.69° in five houses).
+#: All 200 episodes: odometry mean 0.074 → 0.060 m, graph 0.073 → 0.061 m (docs/results).
+SEED_NOISY_WALL_SETTING: dict[str, float] = {"wall_sigma": 0.0087}
+
 #: ``seed_noisy`` drift scale of the closure gate and PCM, with the persistent map: the
 #: map-anchored odometry's error between two poses that see the same room stays at a few
 #: centimetres however many steps apart they are, where the steps' independent covariances
@@ -552,8 +560,11 @@ SEED_NOISY_MAP_SETTING: dict[str, float] = {"map_radius": 8.0}
 #: worse than the odometry (house 9: one 0.27 m off where the odometry's relative pose was
 #: 0.014 m off; graph 0.108 m against the odometry's 0.036). Graph replays of 70 episodes:
 #: episodes worse than their own odometry by > 10 % 19 (2.0) → 14 (0.5) → 9 (0.25) → 0 (0.1),
-#: graph mean 0.069 → 0.061 m at 0.25 (docs/results).
-SEED_NOISY_DRIFT_SCALE = 0.25
+#: graph mean 0.069 → 0.061 m at 0.25 (docs/results). With the wall-direction heading the
+#: odometry is more consistent still, and at 0.25 the graph ended more than 10 % worse than
+#: its own odometry in 29 of 200 episodes (house 7019: 0.029 → 0.270 m); at 0.1 in 3, at the
+#: same mean (0.0608 / 0.0611 m) and 25 instead of 27 over 1.1× KISS-ICP (twelfth session).
+SEED_NOISY_DRIFT_SCALE = 0.1
 
 #: ``seed_noisy`` reported-motion prior before the odometer calibration has samples: the
 #: pose sensor over-reports every turn by 0.0157 rad, the same sign on every step, which the
@@ -572,7 +583,8 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     the reported motion's covariance matched to the preset's odometry source.
     ``seed_noisy`` reports the executed motion through a biased pose sensor, so the online
     odometer calibration is on, with :data:`SEED_NOISY_PRIOR_SETTING` before it has samples,
-    and the planar odometry keeps a persistent map (:data:`SEED_NOISY_MAP_SETTING`);
+    and the planar odometry keeps a persistent map (:data:`SEED_NOISY_MAP_SETTING`) and
+    takes the heading the walls' directions measure (:data:`SEED_NOISY_WALL_SETTING`);
     ``actuation_only`` reports the bare command while LoCoBot
     actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
@@ -598,7 +610,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
         )
     return LocalizerConfig(
         icp={"backend": "planar"},
-        planar={**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING},
+        planar={**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING, **SEED_NOISY_WALL_SETTING},
         calibration={"enabled": True},
         graph={"drift_scale": SEED_NOISY_DRIFT_SCALE},
         noise=SEED_NOISY_PRIOR_SETTING,

@@ -9,7 +9,13 @@ from scipy.spatial import cKDTree
 
 from localization import Localizer, LocalizerConfig
 from localization.errors import DepthError, LocalizationConfigError, PoseError
-from localization.geometry import CameraModel, se2_between, se2_compose, se2_integrate
+from localization.geometry import (
+    CameraModel,
+    se2_between,
+    se2_compose,
+    se2_integrate,
+    wrap_angle,
+)
 from localization.odometry import (
     SOURCE_ICP,
     SOURCE_ICP_PARTIAL,
@@ -21,6 +27,7 @@ from localization.odometry import (
 )
 from localization.pipeline import PLANAR_SETTING, make_odometry
 from localization.planar import (
+    WALL_MIN_POINTS,
     PersistentScanMap,
     PlanarParams,
     PlanarScanOdometry,
@@ -30,8 +37,9 @@ from localization.planar import (
     correlative_search,
     merge_scans,
     vertical_scan,
+    wall_direction,
 )
-from localization.synthetic import BoxWorld
+from localization.synthetic import BoxWorld, biased_odometry
 
 
 def _run(
@@ -604,5 +612,85 @@ def test_persistent_map_settings_are_validated() -> None:
     ):
         with pytest.raises(LocalizationConfigError):
             PlanarParams(**bad)
+        with pytest.raises(LocalizationConfigError):
+            LocalizerConfig(planar=bad)
+
+
+def _scan_with_normals(angles_deg: np.ndarray) -> Scan2D:
+    a = np.radians(angles_deg)
+    return Scan2D(np.zeros((len(a), 2)), np.c_[np.cos(a), np.sin(a)], np.ones(len(a)))
+
+
+def test_wall_direction_is_the_right_angle_grid_of_the_normals() -> None:
+    rng = np.random.default_rng(3)
+    # two walls at right angles, seen from a heading 17° off the building's axes
+    normals = np.r_[np.full(60, -17.0), np.full(40, 73.0), np.full(30, 163.0)]
+    phi = wall_direction(_scan_with_normals(normals + rng.normal(0, 1.0, 130)), 0.8)
+    assert phi is not None and abs(np.degrees(phi) + 17.0) < 0.5
+    # the grid is only defined modulo 90°: a normal at 44° and one at −46° are the same line
+    phi = wall_direction(_scan_with_normals(np.r_[np.full(50, 44.0), np.full(50, -46.0)]), 0.8)
+    assert phi is not None and abs(np.degrees(phi) - 44.0) < 1e-9
+    # walls at 0°, 30° and 60° are not on one right-angle grid; too few cells say nothing
+    assert wall_direction(_scan_with_normals(np.repeat([0.0, 30.0, 60.0], 40)), 0.8) is None
+    assert wall_direction(_scan_with_normals(np.zeros(WALL_MIN_POINTS - 1)), 0.8) is None
+    # the box world's walls as the planar scan sees them, from a heading of 0.2 rad
+    scan = _box_scan((-1.5, -1.3, 0.2))
+    phi = wall_direction(scan, 0.8)
+    assert phi is not None and abs(phi + 0.2) < np.radians(0.5)
+
+
+def test_wall_update_is_a_kalman_step_on_the_heading_and_respects_the_gate() -> None:
+    cam = CameraModel.from_hfov(64)
+    odo = PlanarScanOdometry(cam, params=PlanarParams(wall_sigma=0.01, wall_gate=0.05))
+    pose = np.array([1.0, 2.0, 0.3])
+    assert np.array_equal(odo._wall_update(pose, np.zeros((3, 3)), -0.3), pose)  # the grid
+    cov = np.diag([0.01**2, 0.02**2, 0.02**2])
+    cov[1, 2] = cov[2, 1] = 0.5 * 0.02 * 0.02
+    drifted = np.array([1.5, 0.5, 0.3 + 0.03])  # 0.03 rad off the grid (inside the gate)
+    out = odo._wall_update(drifted, cov, -0.3)
+    k = 0.02**2 / (0.02**2 + 0.01**2)
+    np.testing.assert_allclose(out[2], drifted[2] - k * 0.03, atol=1e-12)
+    assert np.array_equal(out[:2], drifted[:2])  # the translation stays
+    # the nearest grid line is the measurement: 90° further round is the same grid
+    turned = drifted + np.array([0.0, 0.0, np.pi / 2])
+    np.testing.assert_allclose(odo._wall_update(turned, cov, -0.3)[2], out[2] + np.pi / 2)
+    # an innovation beyond the gate (a wall off the grid) changes nothing
+    off = np.array([1.5, 0.5, 0.3 + 0.08])
+    assert np.array_equal(odo._wall_update(off, cov, -0.3), off)
+
+
+def test_wall_direction_bounds_the_heading_drift_of_a_forgetting_map(
+    box_episode: Episode,
+) -> None:
+    # a map of one keyframe and a weak scan information leave the heading to a reported
+    # motion that over-reports every turn by 0.03 rad
+    ep = box_episode
+    odometry = biased_odometry(ep.poses, np.random.default_rng(7), rot_bias=0.03)
+
+    def run(wall_sigma: float) -> np.ndarray:
+        params = PlanarParams(window=1, info_scale=0.05, wall_sigma=wall_sigma)
+        return _run(PlanarScanOdometry(ep.camera, params=params), ep, odometry)
+
+    off, on = run(0.0), run(0.01)
+    heading_off = np.abs(wrap_angle(off[:, 2] - ep.poses[:, 2]))
+    heading_on = np.abs(wrap_angle(on[:, 2] - ep.poses[:, 2]))
+    assert heading_off.max() > np.radians(10.0)  # the drift is there without it
+    assert heading_on.max() < np.radians(1.0)
+    assert _rmse(on, ep.poses) < 0.05 < _rmse(off, ep.poses) / 4
+    np.testing.assert_array_equal(run(0.01), on)  # deterministic
+
+
+def test_wall_settings_are_validated() -> None:
+    for name, value in (
+        ("wall_sigma", -0.01),
+        ("wall_sigma", float("inf")),
+        ("wall_min_concentration", 0.0),
+        ("wall_min_concentration", 1.5),
+        ("wall_gate", 0.0),
+        ("wall_gate", 1.0),
+    ):
+        bad = {name: value}
+        with pytest.raises(LocalizationConfigError):
+            PlanarParams(**{name: value})  # type: ignore[arg-type]
         with pytest.raises(LocalizationConfigError):
             LocalizerConfig(planar=bad)
