@@ -587,10 +587,10 @@ class PlanarScanOdometry:
             self._pose = se2_compose(self._pose, u)
         self._frame += 1
 
-    def _wall_update(self, pose: FloatArray, cov: FloatArray, phi: float) -> FloatArray:
-        """``pose`` (3,) in the odometry frame with its (3, 3) covariance there, its heading
-        updated by the one that the scan's wall direction ``phi`` (rad, base frame, modulo
-        π/2) measures against the grid (module docstring, "Wall directions")."""
+    def _wall_update(self, pose: FloatArray, heading_var: float, phi: float) -> FloatArray:
+        """``pose`` (3,) in the odometry frame with the variance of its heading (rad²), the
+        heading updated by the one that the scan's wall direction ``phi`` (rad, base frame,
+        modulo π/2) measures against the grid (module docstring, "Wall directions")."""
         if self._wall_grid is None:  # the first frame with a direction defines the grid
             self._wall_grid = wrap_angle_float(pose[2] + phi)
             return pose
@@ -603,7 +603,7 @@ class PlanarScanOdometry:
         # the heading's Kalman step; the translation stays (moving it along its correlation
         # with the heading, the full Kalman step, was measured worse: mean odometry ATE
         # 0.100 against 0.091 m on 30 development houses, docs/results/localization.md)
-        gain = cov[2, 2] / (cov[2, 2] + self.params.wall_sigma**2)
+        gain = heading_var / (heading_var + self.params.wall_sigma**2)
         out = pose.copy()
         out[2] = wrap_angle_float(float(pose[2] + gain * nu))
         return out
@@ -727,7 +727,7 @@ class PlanarScanOdometry:
         phi = wall_direction(scan, pp.wall_min_concentration) if pp.wall_sigma > 0 else None
         if not self._started:
             if phi is not None:
-                self._wall_update(self._pose, np.zeros((3, 3)), phi)
+                self._wall_update(self._pose, 0.0, phi)
             self._keyframes.append((self._pose.copy(), scan, self._frame))
             self._rebuild()
             self._started = True
@@ -850,10 +850,11 @@ class PlanarScanOdometry:
                         f"({along[0]:.2f}, {along[1]:.2f}) less than the reported motion does"
                     )
         if phi is not None:
-            # the heading variance: the registration's, or the reported motion's with what it
-            # carries from the steps since the last full registration
+            # the heading variance (the same in the step's frame and the odometry frame): the
+            # registration's, or the reported motion's with what it carries from the steps
+            # since the last full registration
             step_cov = cov if src != SOURCE_PRIOR else prior_cov + self._pending_cov
-            new_pose = self._wall_update(new_pose, r3 @ step_cov @ r3.T, phi)
+            new_pose = self._wall_update(new_pose, float(step_cov[2, 2]), phi)
         delta = se2_between(self._pose, new_pose)
         if src == SOURCE_ICP and fallback is None:
             if self.calibration is not None:

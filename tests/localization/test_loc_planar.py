@@ -643,20 +643,19 @@ def test_wall_update_is_a_kalman_step_on_the_heading_and_respects_the_gate() -> 
     cam = CameraModel.from_hfov(64)
     odo = PlanarScanOdometry(cam, params=PlanarParams(wall_sigma=0.01, wall_gate=0.05))
     pose = np.array([1.0, 2.0, 0.3])
-    assert np.array_equal(odo._wall_update(pose, np.zeros((3, 3)), -0.3), pose)  # the grid
-    cov = np.diag([0.01**2, 0.02**2, 0.02**2])
-    cov[1, 2] = cov[2, 1] = 0.5 * 0.02 * 0.02
+    assert np.array_equal(odo._wall_update(pose, 0.0, -0.3), pose)  # the grid
+    var = 0.02**2
     drifted = np.array([1.5, 0.5, 0.3 + 0.03])  # 0.03 rad off the grid (inside the gate)
-    out = odo._wall_update(drifted, cov, -0.3)
+    out = odo._wall_update(drifted, var, -0.3)
     k = 0.02**2 / (0.02**2 + 0.01**2)
     np.testing.assert_allclose(out[2], drifted[2] - k * 0.03, atol=1e-12)
     assert np.array_equal(out[:2], drifted[:2])  # the translation stays
     # the nearest grid line is the measurement: 90° further round is the same grid
     turned = drifted + np.array([0.0, 0.0, np.pi / 2])
-    np.testing.assert_allclose(odo._wall_update(turned, cov, -0.3)[2], out[2] + np.pi / 2)
+    np.testing.assert_allclose(odo._wall_update(turned, var, -0.3)[2], out[2] + np.pi / 2)
     # an innovation beyond the gate (a wall off the grid) changes nothing
     off = np.array([1.5, 0.5, 0.3 + 0.08])
-    assert np.array_equal(odo._wall_update(off, cov, -0.3), off)
+    assert np.array_equal(odo._wall_update(off, var, -0.3), off)
 
 
 def test_wall_direction_bounds_the_heading_drift_of_a_forgetting_map(
@@ -691,6 +690,6 @@ def test_wall_settings_are_validated() -> None:
     ):
         bad = {name: value}
         with pytest.raises(LocalizationConfigError):
-            PlanarParams(**{name: value})  # type: ignore[arg-type]
+            PlanarParams(**bad)  # type: ignore[arg-type]
         with pytest.raises(LocalizationConfigError):
             LocalizerConfig(planar=bad)
