@@ -186,6 +186,7 @@ class PlanarConfig(_Section):
     wall_sigma: float = PlanarParams.wall_sigma
     wall_min_concentration: float = PlanarParams.wall_min_concentration
     wall_gate: float = PlanarParams.wall_gate
+    wall_grid_refine: bool = PlanarParams.wall_grid_refine
 
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)

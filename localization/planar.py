@@ -90,10 +90,16 @@ house 6009, 2.9° mean heading error before, 0.184 → 0.098 m). The assumption 
 whose walls are not at right angles: their scans either lack a concentrated direction (no
 update) or measure a grid off by more than ``wall_gate`` (no update); a single wall at an
 odd angle within the gate of a grid line pulls the heading by up to the gate, and a first
-direction that is off holds the whole run off by as much (house 7000: 2.4°). A correction
-applied in the graph instead (a heading prior per pose) was measured to make the trajectory
-worse: the odometry's positions were registered with its heading error, so correcting the
-heading alone moved them (docs/results/localization.md, twelfth session).
+direction that is off holds the whole run off by as much (house 7000: 2.4°). With
+``wall_grid_refine`` the grid is an estimate instead, its variance the first frame's heading
+variance plus σ², and every later direction updates it and the heading jointly (each by its
+share of the innovation's variance), so the grid tends to the mean of the directions
+measured; on the `seed_noisy` episodes it repairs some houses whose first direction is off
+(7002: 0.232 → 0.046 m odometry ATE) and breaks others (9016: 0.031 → 0.620 m), at the same
+count against KISS-ICP, so it is off in the experiment (results page, thirteenth session).
+A correction applied in the graph instead (a heading prior per pose) was measured to make
+the trajectory worse: the odometry's positions were registered with its heading error, so
+correcting the heading alone moved them (docs/results/localization.md, twelfth session).
 
 Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
 is the first frame's base frame; poses (x [m], y [m], θ [rad]).
@@ -184,7 +190,10 @@ class PlanarParams:
     directions"): a scan whose normals are at least ``wall_min_concentration`` concentrated
     on one right-angle grid (|mean exp(4iα)|, 1 = every normal on it) measures the pose's
     heading modulo 90° with this σ, against the first such frame's grid; an innovation
-    beyond ``wall_gate`` (rad) is ignored. 0 = off.
+    beyond ``wall_gate`` (rad) is ignored. 0 = off. ``wall_grid_refine``: the grid is an
+    estimate with a variance (the first frame's heading variance + σ² to begin with) that
+    every later direction updates along with the heading, instead of being fixed by the
+    first frame.
     """
 
     voxel: float = 0.03
@@ -223,6 +232,7 @@ class PlanarParams:
     wall_sigma: float = 0.0
     wall_min_concentration: float = 0.8
     wall_gate: float = 0.1
+    wall_grid_refine: bool = False
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
@@ -574,6 +584,7 @@ class PlanarScanOdometry:
         self.calibration = OdometerCalibration(calibration) if calibration else None
         self.kiss_seed = kiss_seed
         self._wall_grid: float | None = None  # the walls' direction in the odometry frame
+        self._wall_grid_var = 0.0  # its variance (rad²); stays 0 unless wall_grid_refine
 
     @property
     def pose(self) -> FloatArray:
@@ -591,8 +602,11 @@ class PlanarScanOdometry:
         """``pose`` (3,) in the odometry frame with the variance of its heading (rad²), the
         heading updated by the one that the scan's wall direction ``phi`` (rad, base frame,
         modulo π/2) measures against the grid (module docstring, "Wall directions")."""
+        sigma2 = self.params.wall_sigma**2
         if self._wall_grid is None:  # the first frame with a direction defines the grid
             self._wall_grid = wrap_angle_float(pose[2] + phi)
+            if self.params.wall_grid_refine:
+                self._wall_grid_var = heading_var + sigma2
             return pose
         quarter = math.pi / 2
         z = self._wall_grid - phi
@@ -603,9 +617,14 @@ class PlanarScanOdometry:
         # the heading's Kalman step; the translation stays (moving it along its correlation
         # with the heading, the full Kalman step, was measured worse: mean odometry ATE
         # 0.100 against 0.091 m on 30 development houses, docs/results/localization.md)
-        gain = heading_var / (heading_var + self.params.wall_sigma**2)
+        grid_var = self._wall_grid_var
+        s = heading_var + grid_var + sigma2
         out = pose.copy()
-        out[2] = wrap_angle_float(float(pose[2] + gain * nu))
+        out[2] = wrap_angle_float(float(pose[2] + heading_var / s * nu))
+        if grid_var > 0:
+            # the grid's own step: this frame measures it as heading + phi, −nu off
+            self._wall_grid = wrap_angle_float(self._wall_grid - grid_var / s * nu)
+            self._wall_grid_var = grid_var - grid_var * grid_var / s
         return out
 
     # ---------------------------------------------------------------------------- map

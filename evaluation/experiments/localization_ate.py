@@ -6,7 +6,8 @@ Per episode: a procedurally generated house (``semreg.sim.generate_house``), an
 (:func:`explore_action`: forward while the centre of the view is clear, otherwise turn a
 random 30–90° away; occasional random short turns). The observations are recorded once;
 odometry is run once per registration backend (KISS-ICP and planar, reported as
-``icp_kiss`` / ``icp_planar``) and the configured backend's run is replayed
+``icp_kiss`` / ``icp_planar``; the backend the graph does not use runs as a comparator with
+its own setting, :func:`comparator_config`) and the configured backend's run is replayed
 (:meth:`localization.Localizer.step_odometry`) into the filter and pose-graph estimators so
 they see identical odometry. For the outlier rows, false loop
 closures are injected through :meth:`localization.Localizer.add_loop_closure` at random steps
@@ -176,17 +177,26 @@ def run_episode(
     outlier_fractions: Sequence[float],
     rng: np.random.Generator,
     graph_only: bool = False,
+    comparator: LocalizerConfig | None = None,
 ) -> tuple[dict[str, FloatArray], dict[str, int], dict[str, int], int, int]:
     """All estimators on one recording → (trajectories, injected, false kept, closures,
     ICP fallbacks). ``graph_only``: only dead reckoning, the configured backend's odometry
     and the pose graph (clean and with outliers) — the same numbers for those, and the
-    same random draws, at about a third of the cost (for re-running a graph change)."""
+    same random draws, at about a third of the cost (for re-running a graph change).
+    ``comparator``: the setting of the other backend's odometry (default: ``config`` with
+    that backend; the experiment passes :func:`comparator_config`)."""
     gt = rec.poses
     n = len(gt)
     trajs: dict[str, FloatArray] = {"dead_reckoning": se2_integrate(gt[0], rec.odometry[1:])}
     runs: dict[str, list[OdometryStep]] = {}
     for backend in (config.icp.backend,) if graph_only else BACKENDS:
-        odo = make_odometry(_with_backend(config, backend), rec.camera)
+        if backend == config.icp.backend:
+            cfg_b = config
+        elif comparator is not None and comparator.icp.backend == backend:
+            cfg_b = comparator
+        else:
+            cfg_b = _with_backend(config, backend)
+        odo = make_odometry(cfg_b, rec.camera)
         runs[backend] = [
             odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(n)
         ]
@@ -426,13 +436,16 @@ def _run_one(
     config: LocalizerConfig,
     outlier_fractions: Sequence[float],
     graph_only: bool,
+    comparator: LocalizerConfig | None = None,
 ) -> EpisodeAte:
     """Record and run episode ``ep`` of ``seed`` (house ``seed * 1000 + ep``)."""
     t0 = time.perf_counter()
     house_seed = seed * 1000 + ep
     rec = record_episode(preset, house_seed, steps, image_size)
     rng = np.random.default_rng([seed, ep, 99])
-    trajs, injected, kept, n_lc, fb = run_episode(rec, config, outlier_fractions, rng, graph_only)
+    trajs, injected, kept, n_lc, fb = run_episode(
+        rec, config, outlier_fractions, rng, graph_only, comparator
+    )
     return EpisodeAte(
         preset=preset,
         episode=ep,
@@ -480,19 +493,21 @@ def run_localization_ate(
     if any(not 0.0 <= f < 1.0 for f in outlier_fractions):
         raise ConfigError(f"outlier fractions must be in [0, 1), got {outlier_fractions}")
     cfgs = {p: (configs or {}).get(p) or config or default_experiment_config(p) for p in presets}
-    result = LocalizationAteResult(
-        settings={
-            "n_episodes": n_episodes,
-            "steps": steps,
-            "presets": list(presets),
-            "outlier_fractions": list(outlier_fractions),
-            "seed": seed,
-            "image_size": image_size,
-            "graph_only": graph_only,
-            "config": {p: c.model_dump(mode="json") for p, c in cfgs.items()},
-            "numerics": numeric_environment(),
-        }
-    )
+    comps = {p: comparator_config(cfgs[p], p) for p in presets}
+    settings: dict[str, Any] = {
+        "n_episodes": n_episodes,
+        "steps": steps,
+        "presets": list(presets),
+        "outlier_fractions": list(outlier_fractions),
+        "seed": seed,
+        "image_size": image_size,
+        "graph_only": graph_only,
+        "config": {p: c.model_dump(mode="json") for p, c in cfgs.items()},
+        "numerics": numeric_environment(),
+    }
+    if not graph_only:  # a graph-only run does not run the comparator: its files stay valid
+        settings["comparator"] = {p: c.model_dump(mode="json") for p, c in comps.items()}
+    result = LocalizationAteResult(settings=settings)
     fingerprint = _fingerprint(result.settings)
     done = _load_episodes(out_dir, fingerprint, resume) if out_dir is not None else {}
     for preset in presets:
@@ -500,7 +515,15 @@ def run_localization_ate(
             e = done.get((preset, ep))
             if e is None:
                 e = _run_one(
-                    preset, seed, ep, steps, image_size, cfgs[preset], outlier_fractions, graph_only
+                    preset,
+                    seed,
+                    ep,
+                    steps,
+                    image_size,
+                    cfgs[preset],
+                    outlier_fractions,
+                    graph_only,
+                    comps[preset],
                 )
                 if out_dir is not None:
                     atomic_write_json(
@@ -615,6 +638,32 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
         graph={"drift_scale": SEED_NOISY_DRIFT_SCALE},
         noise=SEED_NOISY_PRIOR_SETTING,
     )
+
+
+#: The KISS-ICP comparator's reported-motion prior per preset, where it is not the graph
+#: setting's: under ``seed_noisy`` the library's default σ, with which every full table's
+#: KISS-ICP column was measured. :data:`SEED_NOISY_PRIOR_SETTING` is chosen for the planar
+#: MAP step; on KISS-ICP it widens the correction gate (the registration's χ² against the
+#: prior), which then passes registrations that lost track (house 1019: KISS-ICP 0.274 →
+#: 5.343 m; over the 200 ``seed_noisy`` episodes 0.263 → 0.376 m mean, thirteenth session).
+KISS_COMPARATOR_NOISE: dict[str, dict[str, float]] = {
+    "seed_noisy": {"prior_theta": 0.01, "prior_theta_per_rad": 0.1},
+}
+
+
+def comparator_config(config: LocalizerConfig, preset: str) -> LocalizerConfig:
+    """The setting of the comparator odometry the graph does not use: ``config`` with the
+    other backend (KISS-ICP for a planar graph, planar for a KISS-ICP one) and, for KISS-ICP,
+    the preset's :data:`KISS_COMPARATOR_NOISE` over its ``noise`` section, so a prior
+    tuned for the planar step does not change the comparator (issue's (b))."""
+    other = "kiss" if config.icp.backend != "kiss" else "planar"
+    cfg = _with_backend(config, other)
+    noise = KISS_COMPARATOR_NOISE.get(preset) if other == "kiss" else None
+    if not noise:
+        return cfg
+    d = cfg.model_dump()
+    d["noise"] = {**d["noise"], **noise}
+    return LocalizerConfig(**d)
 
 
 def earlier_settings(config: LocalizerConfig) -> LocalizerConfig:

@@ -40,6 +40,8 @@ def test_tiny_localization_ate_run() -> None:
     assert e.injected["pose_graph_out30"] >= 1
     assert "seed_noisy" in res.to_markdown()
     assert res.to_json()["format_version"] == 1
+    # the KISS-ICP comparator's setting is recorded (and part of the resume fingerprint)
+    assert res.settings["comparator"]["seed_noisy"]["icp"]["backend"] == "kiss"
     # graph_only: the same graph and odometry numbers (same draws), the rest not run
     fast = run_localization_ate(
         n_episodes=1,
@@ -55,6 +57,7 @@ def test_tiny_localization_ate_run() -> None:
         assert g.ate[m] == e.ate[m], m
     assert g.injected == e.injected and g.false_kept == e.false_kept
     assert "pose_graph_out30" in fast.to_markdown()
+    assert "comparator" not in fast.settings  # not run, so graph-only files stay valid
     # the policy turns when the view is blocked
     state: dict = {}
     near = np.full((16, 16), 0.3, np.float32)
@@ -111,6 +114,36 @@ def test_a_stopped_run_resumes_from_its_episode_files(
     with pytest.raises(FormatError):
         run(resume=True)
     assert recorded == []
+
+
+def test_the_kiss_icp_comparator_keeps_its_own_prior_and_is_the_one_run() -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments import localization_ate as exp
+    from localization.geometry import se2_integrate
+    from localization.pipeline import make_odometry
+
+    graph = exp.default_experiment_config("seed_noisy")
+    comp = exp.comparator_config(graph, "seed_noisy")
+    assert comp.icp.backend == "kiss" and graph.icp.backend == "planar"
+    # the planar step's widened heading prior stays out of KISS-ICP's correction gate
+    assert graph.noise.prior_theta > comp.noise.prior_theta == 0.01
+    assert comp.noise.prior_theta_per_rad == 0.1
+    assert comp.noise.prior_xy == graph.noise.prior_xy
+    assert comp.planar == graph.planar and comp.graph == graph.graph
+    act = exp.default_experiment_config("actuation_only")
+    assert exp.comparator_config(act, "actuation_only").noise == act.noise
+    # run_episode runs the comparator it is given, not the graph's setting with KISS-ICP
+    rec = exp.record_episode("seed_noisy", 3, 25, 32)
+    odd = exp.with_overrides(comp, ["icp.voxel_size=0.3", "icp.heading_offsets=[]"])
+    trajs = exp.run_episode(rec, graph, (0.0,), np.random.default_rng(0), comparator=odd)[0]
+    for cfg, same in ((odd, True), (comp, False)):
+        odo = make_odometry(cfg, rec.camera)
+        steps = [
+            odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3))
+            for k in range(len(rec.poses))
+        ]
+        traj = se2_integrate(rec.poses[0], np.array([s.delta for s in steps[1:]]))
+        assert np.array_equal(traj, trajs["icp_kiss"]) == same
 
 
 def test_actuation_only_uses_the_planar_backend() -> None:

@@ -658,6 +658,37 @@ def test_wall_update_is_a_kalman_step_on_the_heading_and_respects_the_gate() -> 
     assert np.array_equal(odo._wall_update(off, var, -0.3), off)
 
 
+def test_refined_wall_grid_is_the_running_mean_of_its_measurements() -> None:
+    cam = CameraModel.from_hfov(64)
+    sigma = 0.01
+    params = PlanarParams(wall_sigma=sigma, wall_grid_refine=True)
+    odo = PlanarScanOdometry(cam, params=params)
+    # the first direction is 0.02 rad off; every later frame measures the true grid (0.1)
+    pose = np.array([0.0, 0.0, 0.0])
+    odo._wall_update(pose, 0.0, 0.12)
+    assert odo._wall_grid == pytest.approx(0.12) and odo._wall_grid_var == pytest.approx(sigma**2)
+    for n in range(1, 6):
+        # an exact heading (variance 0) leaves the pose and moves only the grid
+        assert np.array_equal(odo._wall_update(pose, 0.0, 0.1), pose)
+        assert odo._wall_grid == pytest.approx(0.1 + 0.02 / (n + 1), abs=1e-12)
+        assert odo._wall_grid_var == pytest.approx(sigma**2 / (n + 1), rel=1e-12)
+    # an uncertain heading shares the innovation with the grid in proportion to the variances
+    var, grid, grid_var = 0.02**2, odo._wall_grid, odo._wall_grid_var
+    assert grid is not None
+    drifted = np.array([1.0, 2.0, 0.03])
+    out = odo._wall_update(drifted, var, 0.1)
+    nu = (grid - 0.1) - 0.03
+    s = var + grid_var + sigma**2
+    np.testing.assert_allclose(out[2], 0.03 + var / s * nu, atol=1e-12)
+    assert odo._wall_grid == pytest.approx(grid - grid_var / s * nu, abs=1e-12)
+    assert np.array_equal(out[:2], drifted[:2])
+    # without the refinement the first direction stays the grid
+    fixed = PlanarScanOdometry(cam, params=PlanarParams(wall_sigma=sigma))
+    fixed._wall_update(pose, 0.0, 0.12)
+    fixed._wall_update(pose, 0.0, 0.1)
+    assert fixed._wall_grid == pytest.approx(0.12) and fixed._wall_grid_var == 0.0
+
+
 def test_wall_direction_bounds_the_heading_drift_of_a_forgetting_map(
     box_episode: Episode,
 ) -> None:
