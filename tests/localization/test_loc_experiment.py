@@ -42,6 +42,7 @@ def test_tiny_localization_ate_run() -> None:
     assert res.to_json()["format_version"] == 1
     # the KISS-ICP comparator's setting is recorded (and part of the resume fingerprint)
     assert res.settings["comparator"]["seed_noisy"]["icp"]["backend"] == "kiss"
+    assert res.settings["comparator"]["seed_noisy"]["noise"]["prior_theta"] == 0.01
     # graph_only: the same graph and odometry numbers (same draws), the rest not run
     fast = run_localization_ate(
         n_episodes=1,
@@ -144,6 +145,38 @@ def test_the_kiss_icp_comparator_keeps_its_own_prior_and_is_the_one_run() -> Non
         ]
         traj = se2_integrate(rec.poses[0], np.array([s.delta for s in steps[1:]]))
         assert np.array_equal(traj, trajs["icp_kiss"]) == same
+
+
+def test_the_experiment_runs_kiss_icp_with_the_comparator_setting(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments import localization_ate as exp
+    from localization.geometry import se2_integrate
+    from localization.pipeline import make_odometry
+
+    # a comparator setting far from the graph's, so a run that ignored it would differ
+    def odd(config: LocalizerConfig, preset: str) -> LocalizerConfig:
+        return exp.with_overrides(
+            exp._with_backend(config, "kiss"), ["icp.voxel_size=0.3", "icp.heading_offsets=[]"]
+        )
+
+    monkeypatch.setattr(exp, "comparator_config", odd)
+    res = exp.run_localization_ate(
+        n_episodes=1, steps=25, presets=("seed_noisy",), outlier_fractions=(0.0,), image_size=32
+    )
+    rec = exp.record_episode("seed_noisy", 0, 25, 32)
+    for cfg, same in (
+        (odd(exp.default_experiment_config(), "seed_noisy"), True),
+        (exp._with_backend(exp.default_experiment_config(), "kiss"), False),
+    ):
+        odo = make_odometry(cfg, rec.camera)
+        deltas = [
+            odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)).delta for k in range(26)
+        ]
+        kiss = se2_integrate(rec.poses[0], np.array(deltas[1:]))
+        assert (ate(kiss, rec.poses).rmse == res.episodes[0].ate["icp_kiss"]) == same
+    assert res.settings["comparator"]["seed_noisy"]["icp"]["voxel_size"] == 0.3
 
 
 def test_actuation_only_uses_the_planar_backend() -> None:
