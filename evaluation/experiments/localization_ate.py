@@ -165,10 +165,15 @@ def _with_mode(config: LocalizerConfig, mode: str) -> LocalizerConfig:
     return LocalizerConfig(**{**config.model_dump(), "mode": mode})
 
 
-def _with_backend(config: LocalizerConfig, backend: str) -> LocalizerConfig:
+def _with_section(config: LocalizerConfig, section: str, values: dict[str, Any]) -> LocalizerConfig:
+    """``config`` with ``values`` over the fields of its ``section``."""
     d = config.model_dump()
-    d["icp"] = {**d["icp"], "backend": backend}
+    d[section] = {**d[section], **values}
     return LocalizerConfig(**d)
+
+
+def _with_backend(config: LocalizerConfig, backend: str) -> LocalizerConfig:
+    return _with_section(config, "icp", {"backend": backend})
 
 
 def run_episode(
@@ -659,11 +664,7 @@ def comparator_config(config: LocalizerConfig, preset: str) -> LocalizerConfig:
     other = "kiss" if config.icp.backend != "kiss" else "planar"
     cfg = _with_backend(config, other)
     noise = KISS_COMPARATOR_NOISE.get(preset) if other == "kiss" else None
-    if not noise:
-        return cfg
-    d = cfg.model_dump()
-    d["noise"] = {**d["noise"], **noise}
-    return LocalizerConfig(**d)
+    return _with_section(cfg, "noise", noise) if noise else cfg
 
 
 def earlier_settings(config: LocalizerConfig) -> LocalizerConfig:

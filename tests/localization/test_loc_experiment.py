@@ -121,7 +121,6 @@ def test_the_kiss_icp_comparator_keeps_its_own_prior_and_is_the_one_run() -> Non
     pytest.importorskip("semreg.sim")
     from evaluation.experiments import localization_ate as exp
     from localization.geometry import se2_integrate
-    from localization.pipeline import make_odometry
 
     graph = exp.default_experiment_config("seed_noisy")
     comp = exp.comparator_config(graph, "seed_noisy")
@@ -138,12 +137,7 @@ def test_the_kiss_icp_comparator_keeps_its_own_prior_and_is_the_one_run() -> Non
     odd = exp.with_overrides(comp, ["icp.voxel_size=0.3", "icp.heading_offsets=[]"])
     trajs = exp.run_episode(rec, graph, (0.0,), np.random.default_rng(0), comparator=odd)[0]
     for cfg, same in ((odd, True), (comp, False)):
-        odo = make_odometry(cfg, rec.camera)
-        steps = [
-            odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3))
-            for k in range(len(rec.poses))
-        ]
-        traj = se2_integrate(rec.poses[0], np.array([s.delta for s in steps[1:]]))
+        traj = se2_integrate(rec.poses[0], np.array([s.delta for s in _odometry(cfg, rec)[1:]]))
         assert np.array_equal(traj, trajs["icp_kiss"]) == same
 
 
@@ -153,7 +147,6 @@ def test_the_experiment_runs_kiss_icp_with_the_comparator_setting(
     pytest.importorskip("semreg.sim")
     from evaluation.experiments import localization_ate as exp
     from localization.geometry import se2_integrate
-    from localization.pipeline import make_odometry
 
     # a comparator setting far from the graph's, so a run that ignored it would differ
     def odd(config: LocalizerConfig, preset: str) -> LocalizerConfig:
@@ -170,11 +163,7 @@ def test_the_experiment_runs_kiss_icp_with_the_comparator_setting(
         (odd(exp.default_experiment_config(), "seed_noisy"), True),
         (exp._with_backend(exp.default_experiment_config(), "kiss"), False),
     ):
-        odo = make_odometry(cfg, rec.camera)
-        deltas = [
-            odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)).delta for k in range(26)
-        ]
-        kiss = se2_integrate(rec.poses[0], np.array(deltas[1:]))
+        kiss = se2_integrate(rec.poses[0], np.array([s.delta for s in _odometry(cfg, rec)[1:]]))
         assert (ate(kiss, rec.poses).rmse == res.episodes[0].ate["icp_kiss"]) == same
     assert res.settings["comparator"]["seed_noisy"]["icp"]["voxel_size"] == 0.3
 
