@@ -236,6 +236,19 @@ def run_episode(
     return run_spec(spec, classifier=classifier, progress=progress, on_step=on_step)
 
 
+def sensor_localization_options(online: OnlineConfig, noise: str) -> dict[str, Any]:
+    """``online``'s localisation options with what the simulator's depth sensor under
+    ``noise`` is: ``cloud.depth_block`` (:func:`semreg.sim.noise.depth_block`; 2 under
+    Redwood depth noise, whose pixels are read in 2 x 2 blocks) unless the options set it."""
+    from semreg.sim.noise import depth_block
+
+    options = {k: dict(v) for k, v in online.localization.options.items()}
+    block = depth_block(noise)
+    if block > 1:
+        options["cloud"] = {"depth_block": block, **options.get("cloud", {})}
+    return options
+
+
 def run_spec(
     spec: EpisodeSpec,
     classifier: RegionClassifierLike | None = None,
@@ -262,6 +275,7 @@ def run_spec(
     online = spec.online.updated(
         camera={"hfov_deg": spec.hfov_deg, "camera_height": spec.camera_height},
         map=map_section_for(house.frame, spec.online.map.resolution),
+        localization={"options": sensor_localization_options(spec.online, spec.noise)},
     )
     spec = spec.model_copy(update={"online": online})
     timings = dict.fromkeys(STAGES, 0.0)

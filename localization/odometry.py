@@ -68,7 +68,15 @@ class CloudParams:
     the floor), an optional voxel size (m, 0 = none) for :func:`depth_to_base_points`, and
     ``pool``: average each stride x stride block of valid depths instead of taking one pixel
     (halves the per-point depth noise at stride 2; blocks spanning a depth edge — spread >
-    10 % of the depth — or with fewer than half valid pixels are dropped)."""
+    10 % of the depth — or with fewer than half valid pixels are dropped).
+
+    ``depth_block``: the sensor delivers depth in ``b`` x ``b`` blocks, the reading at pixel
+    ``(v, u)`` taken along the ray of ``(v - v mod b, u - u mod b)``, and every pixel is
+    back-projected along that ray. Habitat's Redwood depth noise (the simulator's
+    ``seed_noisy``) and half-resolution depth upsampled by replication have ``b = 2``; with
+    ``b = 1`` (each pixel its own ray) the odd columns' copies of their even neighbours'
+    readings sit one pixel off, a wall's ghost that biases a stride-1 registration
+    (docs/localization.md, Known limits)."""
 
     min_range: float = 0.1
     max_range: float = 10.0
@@ -76,6 +84,7 @@ class CloudParams:
     z_band: tuple[float, float] = (0.1, 2.0)
     voxel: float = 0.0
     pool: bool = False
+    depth_block: int = 1
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_range < self.max_range:
@@ -84,8 +93,17 @@ class CloudParams:
             )
         if self.stride < 1:
             raise LocalizationConfigError(f"stride must be >= 1, got {self.stride}")
+        if self.depth_block < 1:
+            raise LocalizationConfigError(f"depth_block must be >= 1, got {self.depth_block}")
         if not self.z_band[0] < self.z_band[1]:
             raise LocalizationConfigError(f"z_band must be (low, high), got {self.z_band}")
+
+
+def _ray_pixels(n: int, block: int) -> FloatArray:
+    """(n,) image coordinate (pixel centre) of the ray each of ``n`` pixels along one axis
+    was read along, when readings come in runs of ``block`` taken at the run's first pixel."""
+    i = np.arange(n)
+    return (i - i % block) + 0.5
 
 
 def depth_to_base_grid(
@@ -110,12 +128,20 @@ def depth_to_base_grid(
         lo = np.where(ok, blocks, np.inf).min(-1)
         good = (n * 2 >= s * s) & (hi - lo <= 0.1 * sub)
         sub = np.where(good, sub, 0.0)
-        us = (np.arange(w // s) * s + s / 2.0 - camera.cx) / camera.fx
-        vs = (np.arange(h // s) * s + s / 2.0 - camera.cy) / camera.fy
+        if params.depth_block > 1:  # a pooled block's ray: the mean of its pixels' rays
+            us = (_ray_pixels(w, params.depth_block).reshape(-1, s).mean(1) - camera.cx) / camera.fx
+            vs = (_ray_pixels(h, params.depth_block).reshape(-1, s).mean(1) - camera.cy) / camera.fy
+        else:
+            us = (np.arange(w // s) * s + s / 2.0 - camera.cx) / camera.fx
+            vs = (np.arange(h // s) * s + s / 2.0 - camera.cy) / camera.fy
     else:
         sub = d[::s, ::s].astype(np.float64)
-        us = (np.arange(0, camera.width, s) + 0.5 - camera.cx) / camera.fx
-        vs = (np.arange(0, camera.height, s) + 0.5 - camera.cy) / camera.fy
+        if params.depth_block > 1:
+            us = (_ray_pixels(camera.width, params.depth_block)[::s] - camera.cx) / camera.fx
+            vs = (_ray_pixels(camera.height, params.depth_block)[::s] - camera.cy) / camera.fy
+        else:
+            us = (np.arange(0, camera.width, s) + 0.5 - camera.cx) / camera.fx
+            vs = (np.arange(0, camera.height, s) + 0.5 - camera.cy) / camera.fy
     valid = (sub > 0) & (sub >= params.min_range) & (sub <= params.max_range)
     cam = np.stack(
         [us[None, :] * sub, vs[:, None] * sub, sub], axis=-1

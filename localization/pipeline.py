@@ -116,13 +116,16 @@ class _Section(BaseModel):
 
 class CloudConfig(_Section):
     """Depth → cloud: range limits (m), pixel stride (None = width // 56, at least 1) and the
-    wall band (m above the floor) used for registration."""
+    wall band (m above the floor) used for registration; ``depth_block``: the sensor's depth
+    comes in blocks of that many pixels a side, each read along its first pixel's ray
+    (:class:`~localization.odometry.CloudParams`; 2 for Habitat's Redwood depth noise)."""
 
     min_range: float = 0.1
     max_range: float = 10.0
     stride: int | None = None
     z_band: tuple[float, float] = (0.1, 2.0)
     pool: bool = False
+    depth_block: int = Field(default=1, ge=1)
 
 
 class IcpConfig(_Section):
@@ -187,6 +190,7 @@ class PlanarConfig(_Section):
     wall_min_concentration: float = PlanarParams.wall_min_concentration
     wall_gate: float = PlanarParams.wall_gate
     wall_grid_refine: bool = PlanarParams.wall_grid_refine
+    wall_grid_frames: int = Field(default=PlanarParams.wall_grid_frames, ge=1)
 
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)
@@ -389,7 +393,9 @@ def make_odometry(config: LocalizerConfig, camera: CameraModel) -> OdometryBacke
         pstride = pstride if pstride is not None else max(1, camera.width // 112)
         return PlanarScanOdometry(
             camera,
-            cloud=CloudParams(c.min_range, c.max_range, pstride, c.z_band),
+            cloud=CloudParams(
+                c.min_range, c.max_range, pstride, c.z_band, depth_block=c.depth_block
+            ),
             params=_planar_params(config.planar),
             health=HealthParams(**h.model_dump()),
             noise=make_noise(config),
@@ -408,7 +414,9 @@ def _make_kiss(
     stride = c.stride if c.stride is not None else max(1, camera.width // 56)
     return KissIcpOdometry(
         camera,
-        cloud=CloudParams(c.min_range, c.max_range, stride, c.z_band, pool=c.pool),
+        cloud=CloudParams(
+            c.min_range, c.max_range, stride, c.z_band, pool=c.pool, depth_block=c.depth_block
+        ),
         voxel_size=i.voxel_size,
         max_points_per_voxel=i.max_points_per_voxel,
         threshold=i.threshold,

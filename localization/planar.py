@@ -97,6 +97,10 @@ share of the innovation's variance), so the grid tends to the mean of the direct
 measured; on the `seed_noisy` episodes it repairs some houses whose first direction is off
 (7002: 0.232 → 0.046 m odometry ATE) and breaks others (9016: 0.031 → 0.620 m), at the same
 count against KISS-ICP, so it is off in the experiment (results page, thirteenth session).
+With ``wall_grid_frames`` = n > 1 the grid is the mean direction (modulo 90°) of the first n
+frames with one, each placed at its odometry heading, and no heading is corrected before it
+is complete: one frame's direction is off by about 0.5° rms, the mean of n by less (the
+experiment's ``seed_noisy`` setting takes n = 30; results page, fourteenth session).
 A correction applied in the graph instead (a heading prior per pose) was measured to make
 the trajectory worse: the odometry's positions were registered with its heading error, so
 correcting the heading alone moved them (docs/results/localization.md, twelfth session).
@@ -193,7 +197,9 @@ class PlanarParams:
     beyond ``wall_gate`` (rad) is ignored. 0 = off. ``wall_grid_refine``: the grid is an
     estimate with a variance (the first frame's heading variance + σ² to begin with) that
     every later direction updates along with the heading, instead of being fixed by the
-    first frame.
+    first frame. ``wall_grid_frames``: the grid is the mean direction (modulo 90°) of the
+    first that many frames with a direction, each placed at its odometry heading, and no
+    heading is corrected before it is complete (1 = the first frame's).
     """
 
     voxel: float = 0.03
@@ -233,6 +239,7 @@ class PlanarParams:
     wall_min_concentration: float = 0.8
     wall_gate: float = 0.1
     wall_grid_refine: bool = False
+    wall_grid_frames: int = 1
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
@@ -289,6 +296,8 @@ class PlanarParams:
             raise LocalizationConfigError(
                 f"wall_gate must be in (0, π/4) rad (half the grid's period): {self.wall_gate}"
             )
+        if self.wall_grid_frames < 1:
+            raise LocalizationConfigError(f"wall_grid_frames must be >= 1: {self.wall_grid_frames}")
         if self.map_radius > 0 and self.anchors:
             raise LocalizationConfigError(
                 "anchors need the window map (map_radius = 0): the persistent map's cells "
@@ -585,6 +594,7 @@ class PlanarScanOdometry:
         self.kiss_seed = kiss_seed
         self._wall_grid: float | None = None  # the walls' direction in the odometry frame
         self._wall_grid_var = 0.0  # its variance (rad²); stays 0 unless wall_grid_refine
+        self._wall_votes: list[complex] = []  # exp(4i(θ + φ)) of the grid's first frames
 
     @property
     def pose(self) -> FloatArray:
@@ -603,6 +613,17 @@ class PlanarScanOdometry:
         heading updated by the one that the scan's wall direction ``phi`` (rad, base frame,
         modulo π/2) measures against the grid (module docstring, "Wall directions")."""
         sigma2 = self.params.wall_sigma**2
+        n = self.params.wall_grid_frames
+        if self._wall_grid is None and n > 1:
+            # one frame's direction is off by its own error (σ about 0.5°) for the whole run;
+            # the mean of the first n, placed at their odometry headings, by less
+            self._wall_votes.append(complex(np.exp(4j * (pose[2] + phi))))
+            if len(self._wall_votes) < n:
+                return pose
+            self._wall_grid = wrap_angle_float(float(np.angle(sum(self._wall_votes))) / 4)
+            if self.params.wall_grid_refine:
+                self._wall_grid_var = heading_var + sigma2 / n
+            return pose
         if self._wall_grid is None:  # the first frame with a direction defines the grid
             self._wall_grid = wrap_angle_float(pose[2] + phi)
             if self.params.wall_grid_refine:
@@ -916,7 +937,9 @@ class PlanarScanOdometry:
     ) -> FloatArray:
         c = self.cloud
         if c.pool:  # a pooled grid is not a subsample of the image: back-project again
-            coarse = CloudParams(c.min_range, c.max_range, 2 * c.stride, c.z_band)
+            coarse = CloudParams(
+                c.min_range, c.max_range, 2 * c.stride, c.z_band, depth_block=c.depth_block
+            )
             base, valid = depth_to_base_grid(depth, self.camera, coarse)
         else:  # every other sample of the stride-s grid is the stride-2s grid
             base, valid = base[::2, ::2], valid[::2, ::2]

@@ -579,7 +579,21 @@ SEED_NOISY_MAP_SETTING: dict[str, float] = {"map_radius": 8.0}
 #: The simulator's walls meet at right angles, so a scan's wall direction measures the
 #: heading; σ 0.5° (the per-frame error against the truth was 0.52–0.69° in five houses).
 #: All 200 episodes: odometry mean 0.074 → 0.060 m, graph 0.073 → 0.061 m (docs/results).
-SEED_NOISY_WALL_SETTING: dict[str, float] = {"wall_sigma": 0.0087}
+#: Since the fourteenth session the grid is the mean direction of the first 30 frames that
+#: have one (``wall_grid_frames``) instead of the first frame's: one frame's direction is off
+#: by 0.5–0.6° rms, and that error held for the whole run (house 1008: −1° for 500 steps,
+#: 0.235 m with the depth blocks below; 30 frames chosen on seeds 0–1, odometry mean 0.051 →
+#: 0.044 m with them, 10 frames 0.052, 60 frames 0.046; docs/results).
+SEED_NOISY_WALL_SETTING: dict[str, float] = {"wall_sigma": 0.0087, "wall_grid_frames": 30}
+
+#: ``seed_noisy`` depth: the Redwood model reads every pixel from the first pixel of its 2 x 2
+#: block (``semreg.sim.noise.depth_block``), so each pixel is back-projected along that
+#: pixel's ray (``CloudParams.depth_block``). At its own ray every odd column's copy of its
+#: even neighbour sits one pixel off; at the planar backend's stride 1 (128² frames) that
+#: ghost biased the steps (lateral error −0.003 × the forward motion, in 87 % of 91
+#: episodes) and the wall directions (−0.2°). KISS-ICP reads every second pixel and is
+#: unchanged by it. Fourteenth session (docs/results).
+SEED_NOISY_CLOUD_SETTING: dict[str, int] = {"depth_block": 2}
 
 #: ``seed_noisy`` drift scale of the closure gate and PCM, with the persistent map: the
 #: map-anchored odometry's error between two poses that see the same room stays at a few
@@ -612,7 +626,9 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     ``seed_noisy`` reports the executed motion through a biased pose sensor, so the online
     odometer calibration is on, with :data:`SEED_NOISY_PRIOR_SETTING` before it has samples,
     and the planar odometry keeps a persistent map (:data:`SEED_NOISY_MAP_SETTING`) and
-    takes the heading the walls' directions measure (:data:`SEED_NOISY_WALL_SETTING`);
+    takes the heading the walls' directions measure (:data:`SEED_NOISY_WALL_SETTING`), and
+    every depth pixel is back-projected along its Redwood block's ray
+    (:data:`SEED_NOISY_CLOUD_SETTING`);
     ``actuation_only`` reports the bare command while LoCoBot
     actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
@@ -638,6 +654,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
         )
     return LocalizerConfig(
         icp={"backend": "planar"},
+        cloud=SEED_NOISY_CLOUD_SETTING,
         planar={**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING, **SEED_NOISY_WALL_SETTING},
         calibration={"enabled": True},
         graph={"drift_scale": SEED_NOISY_DRIFT_SCALE},

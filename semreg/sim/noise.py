@@ -91,6 +91,7 @@ __all__ = [
     "RedwoodDepthNoise",
     "Robot",
     "build_noise_models",
+    "depth_block",
     "load_redwood_distortion",
     "resolve_noise",
     "save_redwood_distortion",
@@ -502,3 +503,16 @@ def resolve_noise(spec: str | NoiseConfig | Mapping[str, Any]) -> NoiseModels:
         NoiseError: unknown preset or controller (the message lists the choices), bad values.
     """
     return build_noise_models(NoiseConfig.resolve(spec))
+
+
+def depth_block(spec: str | NoiseConfig | Mapping[str, Any]) -> int:
+    """Side (pixels) of the blocks the depth of a noise setting comes in: the Redwood model
+    reads every pixel from the first pixel of its 2 x 2 block (:mod:`semreg.sim.noise_image`,
+    step 2), so 2 with Redwood depth noise, else 1. A consumer that back-projects depth
+    should take each pixel along its block's ray (``localization``'s
+    ``cloud.depth_block``); at its own ray an odd pixel's copy is one pixel off.
+
+    Raises:
+        NoiseError: as :func:`resolve_noise`.
+    """
+    return 2 if NoiseConfig.resolve(spec).depth.kind is DepthKind.REDWOOD else 1

@@ -83,6 +83,31 @@ def test_episode_end_to_end(localization: str, fusion: str, noise: str) -> None:
     assert res.spec.online.map.fusion.value == fusion
 
 
+@pytest.mark.parametrize(("noise", "block"), [("seed_noisy", 2), ("actuation_only", 1)])
+def test_the_localizer_knows_the_simulated_depth_sensors_blocks(noise: str, block: int) -> None:
+    def run(online: object = None) -> EpisodeResult:
+        return run_episode(
+            HOUSE,
+            steps=3,
+            noise=noise,
+            image_size=SIZE,
+            classifier=MeanColourClassifier(),
+            online=online,  # type: ignore[arg-type]
+        )
+
+    res = run()
+    assert res.mapper is not None and res.mapper.localizer is not None
+    assert res.mapper.localizer.config.cloud.depth_block == block
+    assert res.spec.online.localization.options.get("cloud", {}).get("depth_block", 1) == block
+    # a setting of the caller's own is kept
+    base = make_spec(HOUSE).online
+    own = base.updated(
+        localization={"options": {**base.localization.options, "cloud": {"depth_block": 1}}}
+    )
+    res = run(own)
+    assert res.mapper is not None and res.mapper.localizer.config.cloud.depth_block == 1
+
+
 def test_metrics_recomputed_from_saved_map_and_reload_bit_exact(tmp_path: Path) -> None:
     res = _run("ground_truth", "dirichlet")
     paths = res.save(tmp_path, "ep")

@@ -168,6 +168,18 @@ def test_the_experiment_runs_kiss_icp_with_the_comparator_setting(
     assert res.settings["comparator"]["seed_noisy"]["icp"]["voxel_size"] == 0.3
 
 
+def test_the_depth_block_setting_is_the_simulators() -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments import localization_ate as exp
+    from semreg.sim.noise import depth_block
+
+    for preset in ("seed_noisy", "actuation_only"):
+        config = exp.default_experiment_config(preset)
+        assert config.cloud.depth_block == depth_block(preset)
+        # the comparator sees the same sensor
+        assert exp.comparator_config(config, preset).cloud == config.cloud
+
+
 def test_actuation_only_uses_the_planar_backend() -> None:
     pytest.importorskip("semreg.sim")
     from evaluation.experiments.localization_ate import (

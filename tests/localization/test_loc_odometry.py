@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from conftest import Episode
 
-from localization.errors import DepthError, PoseError
+from localization import LocalizerConfig
+from localization.errors import DepthError, LocalizationConfigError, PoseError
 from localization.geometry import CameraModel, se2_compose, se2_integrate
 from localization.odometry import (
     SOURCE_ICP,
@@ -17,6 +18,7 @@ from localization.odometry import (
     HealthParams,
     KissIcpOdometry,
     MotionNoise,
+    depth_to_base_grid,
     depth_to_base_points,
 )
 from localization.synthetic import BoxWorld
@@ -113,3 +115,36 @@ def test_dead_reckoning_and_cloud_band() -> None:
     cam = CameraModel.from_hfov(32)
     pts = depth_to_base_points(BoxWorld().render_depth((0, 0, 0), cam), cam, CloudParams(stride=1))
     assert len(pts) > 0 and pts[:, 2].min() >= 0.1 and pts[:, 2].max() <= 2.0
+
+
+def _snapped(depth: np.ndarray) -> np.ndarray:
+    """The depth a 2 x 2 block sensor delivers: each pixel the reading of its block's first."""
+    out = depth.copy()
+    out[:, 1::2] = out[:, 0::2][:, : out[:, 1::2].shape[1]]
+    out[1::2, :] = out[0::2, :][: out[1::2, :].shape[0]]
+    return out
+
+
+def test_depth_block_back_projects_every_pixel_along_its_blocks_ray() -> None:
+    cam = CameraModel.from_hfov(64)
+    clean = BoxWorld().render_depth((0.3, -0.2, 0.4), cam)
+    snapped = _snapped(clean)
+    ref, ref_ok = depth_to_base_grid(clean, cam, CloudParams(stride=1))
+    got, ok = depth_to_base_grid(snapped, cam, CloudParams(stride=1, depth_block=2))
+    src = np.ix_(np.arange(64) & ~1, np.arange(64) & ~1)
+    np.testing.assert_array_equal(ok, ref_ok[src])
+    np.testing.assert_allclose(got[ok], ref[src][ok], atol=1e-12)
+    # read at their own rays, the odd pixels' copies sit off the walls by up to a pixel
+    ghost, _ = depth_to_base_grid(snapped, cam, CloudParams(stride=1))
+    assert np.abs(ghost[ok] - ref[src][ok]).max() > 0.01
+    # at stride 2 only the blocks' first pixels are read: the same cloud with either setting
+    a, _ = depth_to_base_grid(snapped, cam, CloudParams(stride=2, depth_block=2))
+    b, _ = depth_to_base_grid(snapped, cam, CloudParams(stride=2))
+    np.testing.assert_array_equal(a, b)
+    # a pooled 2 x 2 block of such a sensor is one reading at its first pixel's ray
+    pooled, pok = depth_to_base_grid(snapped, cam, CloudParams(stride=2, pool=True, depth_block=2))
+    np.testing.assert_allclose(pooled[pok], b[pok], atol=1e-12)
+    with pytest.raises(LocalizationConfigError):
+        CloudParams(depth_block=0)
+    with pytest.raises(LocalizationConfigError):
+        LocalizerConfig(cloud={"depth_block": 0})

@@ -689,6 +689,36 @@ def test_refined_wall_grid_is_the_running_mean_of_its_measurements() -> None:
     assert fixed._wall_grid == pytest.approx(0.12) and fixed._wall_grid_var == 0.0
 
 
+def test_wall_grid_of_several_frames_is_their_mean_direction() -> None:
+    cam = CameraModel.from_hfov(64)
+    sigma = 0.01
+    odo = PlanarScanOdometry(cam, params=PlanarParams(wall_sigma=sigma, wall_grid_frames=3))
+    # three frames measure the grid (heading + φ) as 0.12, 0.09 and 0.09 + 90°: modulo 90°
+    # their mean is 0.10, and no heading moves before the third
+    for pose, phi in (
+        (np.array([0.0, 0.0, 0.0]), 0.12),
+        (np.array([0.5, 0.0, 0.3]), -0.21),
+        (np.array([1.0, 0.2, 0.3 + np.pi / 2]), -0.21),
+    ):
+        assert np.array_equal(odo._wall_update(pose, 0.02**2, phi), pose)
+    assert odo._wall_grid is not None
+    assert np.degrees(odo._wall_grid) == pytest.approx(np.degrees(0.1), abs=1e-3)
+    # from then on a direction corrects the heading against that grid
+    var = 0.02**2
+    drifted = np.array([1.5, 0.5, 0.13])
+    out = odo._wall_update(drifted, var, 0.0)
+    k = var / (var + sigma**2)
+    np.testing.assert_allclose(out[2], 0.13 + k * (odo._wall_grid - 0.13), atol=1e-9)
+    # one frame is the first frame's grid, as before
+    one = PlanarScanOdometry(cam, params=PlanarParams(wall_sigma=sigma))
+    one._wall_update(np.zeros(3), 0.0, 0.12)
+    assert one._wall_grid == pytest.approx(0.12)
+    with pytest.raises(LocalizationConfigError):
+        PlanarParams(wall_grid_frames=0)
+    with pytest.raises(LocalizationConfigError):
+        LocalizerConfig(planar={"wall_grid_frames": 0})
+
+
 def test_wall_direction_bounds_the_heading_drift_of_a_forgetting_map(
     box_episode: Episode,
 ) -> None:
