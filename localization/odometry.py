@@ -128,20 +128,13 @@ def depth_to_base_grid(
         lo = np.where(ok, blocks, np.inf).min(-1)
         good = (n * 2 >= s * s) & (hi - lo <= 0.1 * sub)
         sub = np.where(good, sub, 0.0)
-        if params.depth_block > 1:  # a pooled block's ray: the mean of its pixels' rays
-            us = (_ray_pixels(w, params.depth_block).reshape(-1, s).mean(1) - camera.cx) / camera.fx
-            vs = (_ray_pixels(h, params.depth_block).reshape(-1, s).mean(1) - camera.cy) / camera.fy
-        else:
-            us = (np.arange(w // s) * s + s / 2.0 - camera.cx) / camera.fx
-            vs = (np.arange(h // s) * s + s / 2.0 - camera.cy) / camera.fy
+        # a pooled block's ray: the mean of its pixels' rays
+        us = (_ray_pixels(w, params.depth_block).reshape(-1, s).mean(1) - camera.cx) / camera.fx
+        vs = (_ray_pixels(h, params.depth_block).reshape(-1, s).mean(1) - camera.cy) / camera.fy
     else:
         sub = d[::s, ::s].astype(np.float64)
-        if params.depth_block > 1:
-            us = (_ray_pixels(camera.width, params.depth_block)[::s] - camera.cx) / camera.fx
-            vs = (_ray_pixels(camera.height, params.depth_block)[::s] - camera.cy) / camera.fy
-        else:
-            us = (np.arange(0, camera.width, s) + 0.5 - camera.cx) / camera.fx
-            vs = (np.arange(0, camera.height, s) + 0.5 - camera.cy) / camera.fy
+        us = (_ray_pixels(camera.width, params.depth_block)[::s] - camera.cx) / camera.fx
+        vs = (_ray_pixels(camera.height, params.depth_block)[::s] - camera.cy) / camera.fy
     valid = (sub > 0) & (sub >= params.min_range) & (sub <= params.max_range)
     cam = np.stack(
         [us[None, :] * sub, vs[:, None] * sub, sub], axis=-1

@@ -112,7 +112,7 @@ is the first frame's base frame; poses (x [m], y [m], θ [rad]).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -937,9 +937,7 @@ class PlanarScanOdometry:
     ) -> FloatArray:
         c = self.cloud
         if c.pool:  # a pooled grid is not a subsample of the image: back-project again
-            coarse = CloudParams(
-                c.min_range, c.max_range, 2 * c.stride, c.z_band, depth_block=c.depth_block
-            )
+            coarse = replace(c, stride=2 * c.stride, pool=False)
             base, valid = depth_to_base_grid(depth, self.camera, coarse)
         else:  # every other sample of the stride-s grid is the stride-2s grid
             base, valid = base[::2, ::2], valid[::2, ::2]
