@@ -56,6 +56,28 @@ def _timed(
     return times
 
 
+def _reference_ms(repeats: int = 60) -> float:
+    """Median wall time (ms) of a fixed workload shaped like a planar step's (a k-d tree over
+    2 000 2-D points, 2 000 nearest-neighbour queries, 50 small solves), so the step times
+    can be read against the machine's speed of the day: the same code's medians moved by
+    about 3x between sessions on this shared machine (docs/results/localization.md)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-4.0, 4.0, (2000, 2))
+    q = pts + rng.normal(0.0, 0.02, pts.shape)
+    a = rng.normal(size=(50, 3, 3)) + 3.0 * np.eye(3)
+    b = rng.normal(size=(50, 3))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        cKDTree(pts).query(q, distance_upper_bound=0.1)
+        for m, v in zip(a, b, strict=True):
+            np.linalg.solve(m, v)
+        times.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(times))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     ap.add_argument("--quick", action="store_true", help="60 frames instead of 300")
@@ -63,6 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     n = 60 if args.quick else 300
     depths, odo, cam, source = _frames(args.size, n)
+    ref_before = _reference_ms()
 
     cfg = LocalizerConfig(mode="pose_graph")
     o = make_odometry(cfg, cam)
@@ -127,8 +150,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     t_nc = _timed(loc_nc.step, depths, odo)
 
+    ref_after = _reference_ms()
+
     def ms(x: list[float], q: float = 50) -> float:
         return 1e3 * float(np.percentile(x[1:], q))
+
+    ref = 0.5 * (ref_before + ref_after)
 
     rows = [
         ("frames", f"{len(depths)} x {args.size}x{args.size} ({source})"),
@@ -183,6 +210,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         (
             "target (experiment setting, both presets): median <= 15 ms",
             "met" if max(ms(t_cfull), ms(t_afull)) <= 15.0 else "NOT met",
+        ),
+        (
+            "reference workload (k-d tree + small solves), median before / after",
+            f"{ref_before:.3f} / {ref_after:.3f} ms",
+        ),
+        (
+            "experiment setting / reference workload (seed_noisy, actuation_only)",
+            f"{ms(t_cfull) / ref:.2f}, {ms(t_afull) / ref:.2f}",
         ),
     ]
     try:  # the BLAS kernel changes both the timings and the rounding (docs/localization.md)

@@ -549,6 +549,9 @@ def run_localization_ate(
 #: so the closure gate and PCM scale them by 2 instead of the library's 4: with 4, one
 #: false closure in 8 ``actuation_only`` outlier runs of 40 survived GNC (up to 43× the clean
 #: ATE); with 2 none did in the 8 of them rerun, at the same clean ATE (docs/results).
+#: 1.5 over all 200 episodes (fifteenth session) moves which false closures survive rather
+#: than how many: 3 episodes keep one at 30 % instead of 2 (of 2 780 injected), at a clean
+#: mean of 0.094 against 0.095 m (docs/results).
 PLANAR_DRIFT_SCALE = 2.0
 
 #: ``actuation_only`` loop closures: keyframes that see one wall direction or few points are a
