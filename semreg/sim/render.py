@@ -455,7 +455,9 @@ class NumpyRenderer:
             np.copyto(obj[v0:v1, u0:u1], self._bobj[b], where=ok)
             rid = int(self._broom[b])
             if rid == -2:
-                back = dhit - np.float32(0.03)
+                # columns between the block's first and last hit that miss it carry an
+                # infinite distance; their lookups are discarded, so keep them finite
+                back = np.where(ok, dhit - np.float32(0.03), np.float32(0.0))
                 rvals = self._room_lookup(
                     px + back * dx32[None, u0:u1], py + back * dy32[None, u0:u1]
                 )

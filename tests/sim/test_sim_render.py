@@ -216,3 +216,23 @@ def test_rendered_depth_projects_onto_the_room_walls(theta: float) -> None:
     margin = res
     assert (seen[:, 0] > x0 - margin).all() and (seen[:, 0] < x1 + margin).all()
     assert (seen[:, 1] > y0 - margin).all() and (seen[:, 1] < y1 + margin).all()
+
+
+def test_static_box_room_lookup_has_no_invalid_cast() -> None:
+    """A view where a static box's columns include ones that miss it (infinite distance):
+    the per-pixel room lookup used to cast those to int (RuntimeWarning, undefined values
+    that were then discarded); the view must render cleanly and its rooms stay the ones
+    behind the box's visible faces."""
+    import warnings
+
+    house = generate_house(seed=900016)
+    assert house.static_boxes  # the case needs a box whose room is looked up per pixel
+    r = NumpyRenderer(house, Intrinsics.from_hfov(128, 128, 90.0))
+    pose = (3.3, -4.0, 0.7740076575247476)  # found by sampling navigable poses of the house
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        out = r.render(pose)
+    seen = out.depth > 0
+    assert seen.any()
+    rooms = set(np.unique(out.room_id[seen]).tolist())
+    assert rooms <= {-1} | {room.id for room in house.rooms}
