@@ -87,6 +87,29 @@ def chain_poses(initial: ArrayLike, deltas: ArrayLike) -> FloatArray:
     return out
 
 
+def chain_relative_covariance(
+    chain: ArrayLike, step_covariances: ArrayLike, i: int, j: int
+) -> FloatArray:
+    """Covariance (3, 3) of the odometry chain's relative pose ``P_i⁻¹ P_j`` (i < j), in
+    ``P_j``'s tangent space (GTSAM convention): the steps i+1 … j carried to ``P_j``,
+    ``Ad(P_j)⁻¹ (Σ_k Ad(P_k) Q_k Ad(P_k)ᵀ) Ad(P_j)⁻ᵀ``. ``chain`` (N, 3) world poses,
+    ``step_covariances`` (N - 1, 3, 3) as in :func:`pairwise_consistency`. No loop closure
+    enters it. Raises :class:`LoopClosureError` for keys outside ``0 <= i < j < N``."""
+    p = np.asarray(chain, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(step_covariances, dtype=np.float64).reshape(-1, 3, 3)
+    if len(q) != len(p) - 1:
+        raise LoopClosureError(
+            f"need {len(p) - 1} step covariances for {len(p)} chain poses, got {len(q)}"
+        )
+    if not 0 <= i < j < len(p):
+        raise LoopClosureError(f"need 0 <= i < j < {len(p)}, got i={i}, j={j}")
+    ad = _adjoint(p[i + 1 : j + 1])
+    world = np.einsum("kab,kbc,kdc->ad", ad, q[i:j], ad)
+    inv = np.linalg.inv(_adjoint(p[j]))
+    out = inv @ world @ inv.T
+    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
+
+
 def pairwise_consistency(
     closures_i: ArrayLike,
     closures_j: ArrayLike,

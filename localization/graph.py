@@ -17,7 +17,10 @@ sized to that drift: a kernel narrower than the drift silently down-weights true
 ``λ_max`` is the largest eigenvalue of the drift covariance whitened by the closure's.
 :meth:`PoseGraph.verify_loop_closures` re-solves the whole graph in batch with
 ``GncLMOptimizer`` (truncated least squares), the prior and odometry factors marked as known
-inliers, and removes the closures it rejects from iSAM2.
+inliers, and removes the closures it rejects from iSAM2. A closure is not added at all when it
+carries no information (``min_drift_ratio``: the drift between its poses is small against its
+own covariance); that drift is the relative marginal too, or with ``info_from_chain`` the
+odometry chain's alone, so that the closures of one revisit do not make each other redundant.
 
 Online gating is greedy: a false closure that arrives while no closure constrains the stretch
 it spans passes the gate (the drift there is large), bends the estimate, and the true
@@ -52,11 +55,12 @@ from localization.consistency import (
     CHI2_3DOF_99,
     CHI2_3DOF_999,
     chain_poses,
+    chain_relative_covariance,
     max_consistent_set,
     pairwise_consistency,
 )
 from localization.errors import GraphError, LocalizationConfigError
-from localization.geometry import as_covariance, as_pose
+from localization.geometry import as_covariance, as_pose, se2_between
 
 logger = logging.getLogger(__name__)
 
@@ -239,6 +243,13 @@ class PoseGraph:
             (``benchmarks/localization_long.py``). Off by default: GNC's path depends on the
             problem it is given, and in 1 of the experiment's 400 episodes it kept a lone
             false closure that the full check removes (docs/results/localization.md).
+        info_from_chain: the information test (``min_drift_ratio``) measures the drift of
+            the odometry chain alone between the closure's poses (the step covariances ×
+            ``drift_scale``, :func:`~localization.consistency.chain_relative_covariance`)
+            instead of the current marginals, which include the active closures: with the
+            marginals, a closure that has just been accepted makes the closures of the same
+            revisit redundant, and they are dropped for good even if a batch check later
+            removes the first one (off by default; docs/results/localization.md).
     """
 
     def __init__(
@@ -261,6 +272,7 @@ class PoseGraph:
         parked_confirm_chi2: float = CHI2_3DOF_99,
         repark_removed: bool = True,
         condense_batch: bool = False,
+        info_from_chain: bool = False,
     ) -> None:
         p0 = as_pose(initial_pose, "initial_pose").reshape(3)
         if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:
@@ -296,6 +308,7 @@ class PoseGraph:
         self.parked_confirm_chi2 = parked_confirm_chi2
         self.repark_removed = bool(repark_removed)
         self.condense_batch = bool(condense_batch)
+        self.info_from_chain = bool(info_from_chain)
         self.min_drift_ratio = min_drift_ratio
         self.pcm_chi2 = pcm_chi2
         self.pcm_online_fraction = pcm_online_fraction
@@ -512,6 +525,8 @@ class PoseGraph:
         ratio = self._last_drift_ratio
         z = as_pose(measured, "measured").reshape(3)
         cov = as_covariance(covariance, "loop-closure covariance")
+        if self.info_from_chain:
+            ratio = self._chain_drift_ratio(int(i), int(j), cov)
         if gate and self.gate_chi2 is not None and d2 > self.gate_chi2:
             return self._park(i, j, z, cov, k, d2, f"χ² gate: {d2:.1f} > {self.gate_chi2:.1f}")
         if gate and ratio < self.min_drift_ratio:
@@ -770,6 +785,20 @@ class PoseGraph:
         for k in dict.fromkeys(int(k) for k in keys):  # a key once, in order
             values.insert(k, self._isam.calculateEstimatePose2(k))
         return values
+
+    def _chain_drift_ratio(self, i: int, j: int, cov: FloatArray) -> float:
+        """Largest eigenvalue of the odometry chain's scaled drift between poses i and j
+        whitened by the closure covariance ``cov`` (3, 3)."""
+        lo, hi = min(i, j), max(i, j)
+        rel = self.drift_scale * chain_relative_covariance(
+            self._chain.view(), self._step_covs.view(), lo, hi
+        )
+        if i > j:  # the closure's tangent is pose j's = lo's: carry the drift there
+            ad = _pose2(se2_between(self._chain.view()[lo], self._chain.view()[hi])).AdjointMap()
+            rel = ad @ rel @ ad.T
+        lc = np.linalg.cholesky(cov)
+        w = np.linalg.solve(lc, np.linalg.solve(lc, rel).T)
+        return float(np.linalg.eigvalsh(0.5 * (w + w.T)).max())
 
     def _check_key(self, k: int, name: str) -> None:
         if not isinstance(k, int | np.integer) or not 0 <= int(k) < self.n_poses:

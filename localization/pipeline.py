@@ -270,6 +270,7 @@ class GraphConfig(_Section):
     parked_confirm_chi2: float = 11.345
     repark_removed: bool = True
     condense_batch: bool = False
+    info_from_chain: bool = False
     report_covariance: bool = True
 
 

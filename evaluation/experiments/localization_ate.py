@@ -621,6 +621,15 @@ SEED_NOISY_DRIFT_SCALE = 0.1
 SEED_NOISY_PRIOR_SETTING: dict[str, float] = {"prior_theta": 0.03, "prior_theta_per_rad": 0.3}
 
 
+#: Both presets: the closure information test against the odometry chain's drift rather
+#: than the current marginals (``GraphConfig.info_from_chain``). With the marginals, a closure
+#: accepted at a revisit made the revisit's other closures "redundant", and they were dropped
+#: for good; when a batch check then removed the first one, the revisit's information was
+#: lost (house 7019, 30 % false closures: three aliased closures outvoted the one true
+#: closure left, 0.027 -> 0.074 m). Fifteenth session (docs/results).
+GRAPH_SETTING: dict[str, bool] = {"info_from_chain": True}
+
+
 def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     """The Localizer settings the experiment uses (chosen on seed-0 episodes, see
     docs/results/localization.md): the planar point-to-line backend with
@@ -645,7 +654,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
             icp={"backend": "planar"},
             planar=PLANAR_SETTING,
             calibration={"enabled": False},
-            graph={"drift_scale": PLANAR_DRIFT_SCALE},
+            graph={"drift_scale": PLANAR_DRIFT_SCALE, **GRAPH_SETTING},
             loop=ACTUATION_LOOP_SETTING,
             noise={
                 "prior_xy": 0.05,
@@ -660,7 +669,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
         cloud=SEED_NOISY_CLOUD_SETTING,
         planar={**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING, **SEED_NOISY_WALL_SETTING},
         calibration={"enabled": True},
-        graph={"drift_scale": SEED_NOISY_DRIFT_SCALE},
+        graph={"drift_scale": SEED_NOISY_DRIFT_SCALE, **GRAPH_SETTING},
         noise=SEED_NOISY_PRIOR_SETTING,
     )
 

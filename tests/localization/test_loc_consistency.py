@@ -9,6 +9,7 @@ from localization.consistency import (
     CHI2_3DOF_95,
     CHI2_3DOF_99,
     chain_poses,
+    chain_relative_covariance,
     max_consistent_set,
     pairwise_consistency,
 )
@@ -163,6 +164,59 @@ def test_closure_less_certain_than_the_drift_is_not_added() -> None:
     z_far = se2_between(truth[0], truth[88])
     assert g.drift_ratio(0, 88, LC_COV) > g.min_drift_ratio
     assert g.add_loop_closure(0, 88, z_far, LC_COV).accepted
+
+
+def test_chain_relative_covariance_is_the_odometry_graphs_marginal() -> None:
+    """Without closures the graph is the chain, so the chain's propagated covariance must be
+    GTSAM's relative marginal (different step covariances, turning steps)."""
+    rng = np.random.default_rng(1)
+    g = PoseGraph((0.3, -0.2, 0.4))
+    for _ in range(30):
+        a = rng.normal(size=(3, 3)) * 0.01
+        g.add_odometry(
+            [0.2, 0.03 * rng.normal(), 0.2 * rng.normal()], a @ a.T + np.diag([1e-4, 2e-4, 1e-4])
+        )
+    steps = np.array(g._step_covs.view())
+    for i, j in ((0, 30), (5, 17), (12, 13)):
+        ref = g.relative_covariance(i, j)
+        got = chain_relative_covariance(g.odometry_chain(), steps, i, j)
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-15)
+    with pytest.raises(LoopClosureError):
+        chain_relative_covariance(g.odometry_chain(), steps, 5, 5)
+    with pytest.raises(LoopClosureError):
+        chain_relative_covariance(g.odometry_chain(), steps, 0, 31)
+    with pytest.raises(LoopClosureError):
+        chain_relative_covariance(g.odometry_chain(), steps[:-1], 0, 3)
+
+
+@pytest.mark.parametrize("from_chain", [False, True])
+def test_information_test_against_the_chain_keeps_a_revisits_second_closure(
+    from_chain: bool,
+) -> None:
+    """Two precise registrations of one revisit (the same keyframe pair, as consecutive
+    queries of a revisit give): with the marginals the first makes the second 'no
+    information' and it is dropped for good; measured against the odometry chain both carry
+    the drift they correct and both enter. Removing the first then leaves the revisit's
+    information in the graph only in the second case."""
+    truth = _square_loop()
+    g = _graph(truth, 5)
+    g.min_drift_ratio = PoseGraph(truth[0]).min_drift_ratio
+    g.drift_scale = 1.0
+    g.info_from_chain = from_chain
+    z = se2_between(truth[0], truth[88])
+    first = g.add_loop_closure(0, 88, z, LC_COV)
+    assert first.accepted and first.closure_id is not None
+    second = g.add_loop_closure(0, 88, z, LC_COV)
+    assert second.accepted is from_chain
+    if not from_chain:
+        assert "information" in second.reason and second.closure_id is None
+        return
+    assert second.closure_id is not None
+    g.remove_loop_closures([first.closure_id])
+    assert g.loop_closures[second.closure_id].active
+    err = np.linalg.norm(g.estimate()[88, :2] - truth[88, :2])
+    chain_err = np.linalg.norm(g.odometry_chain()[88, :2] - truth[88, :2])
+    assert err < 0.5 * chain_err
 
 
 def test_bad_consistency_input_raises() -> None:

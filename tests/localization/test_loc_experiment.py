@@ -230,17 +230,26 @@ def test_before_settings_switch_the_new_checks_off() -> None:
     assert res.settings["config"]["seed_noisy"]["graph"]["pcm_chi2"] is None
 
 
-def _recorded(house: int) -> tuple[Recording, LocalizerConfig]:
+def _recorded(house: int, chain_info: bool = True) -> tuple[Recording, LocalizerConfig]:
     """The recorded ``actuation_only`` episode of ``house`` (500 steps, 128² depth) and the
-    experiment's configuration of it in ``pose_graph`` mode."""
+    experiment's configuration of it in ``pose_graph`` mode. ``chain_info=False``: with the
+    information test on the marginals, as before the fifteenth session; the episodes of the
+    mechanisms measured before it were chosen under that test, and the chain test repairs
+    some of them by itself (house 3009 without parked closures and chain guesses: 0.087 m,
+    its clean ATE, instead of > 3×; house 2009 without rival minima 0.215 m instead of
+    > 1 m), which would hide what the older mechanism does."""
     pytest.importorskip("semreg.sim")
     from evaluation.experiments.localization_ate import (
         _with_mode,
         default_experiment_config,
         record_episode,
+        with_overrides,
     )
 
     config = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    assert config.graph.info_from_chain  # the experiment's setting
+    if not chain_info:
+        config = with_overrides(config, ["graph.info_from_chain=false"])
     return record_episode("actuation_only", house, 500, 128), config
 
 
@@ -276,7 +285,7 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     true closures of the revisit are no longer found from it. Candidates and guesses from
     the odometry chain find them again; the gate turns them away against the bent estimate,
     they wait in the parked pool, and the batch check prefers them to the false one."""
-    rec, current = _recorded(3009)
+    rec, current = _recorded(3009, chain_info=False)
     # without the partial closures, which changed the estimate the false closure meets
     d = current.model_dump()
     d["loop"] = {**d["loop"], "partial_min_points": 0, "partial_ratio": 0.0}
@@ -329,7 +338,7 @@ def test_an_ambiguous_turn_stays_uncertain_until_a_closure_resolves_it() -> None
     basin is 0.35 rad wrong. The alignment from the prior finds the true one as a rival,
     the step's covariance covers it, and the revisit's closures then correct the heading
     instead of being gated out. The estimate of every step is the same with and without."""
-    rec, base = _recorded(2009)
+    rec, base = _recorded(2009, chain_info=False)
     gt = rec.poses
     assert base.planar.prior_start and base.planar.ambiguity_ratio > 0
     d = base.model_dump()
@@ -430,7 +439,7 @@ def test_true_closures_an_early_batch_check_rejects_get_a_second_chance() -> Non
     ``repark_removed`` (the experiment's setting) the final check re-admits them."""
     from evaluation.experiments.localization_ate import _false_closure
 
-    rec, config = _recorded(4006)
+    rec, config = _recorded(4006, chain_info=False)
     assert config.graph.repark_removed
     off = LocalizerConfig(
         **{**config.model_dump(), "graph": {**config.graph.model_dump(), "repark_removed": False}}
