@@ -87,6 +87,18 @@ def chain_poses(initial: ArrayLike, deltas: ArrayLike) -> FloatArray:
     return out
 
 
+def _chain_arrays(chain: ArrayLike, step_covariances: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """``chain`` as (N, 3) and ``step_covariances`` as (N - 1, 3, 3) float arrays;
+    :class:`LoopClosureError` when their lengths do not match."""
+    p = np.asarray(chain, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(step_covariances, dtype=np.float64).reshape(-1, 3, 3)
+    if len(q) != len(p) - 1:
+        raise LoopClosureError(
+            f"need {len(p) - 1} step covariances for {len(p)} chain poses, got {len(q)}"
+        )
+    return p, q
+
+
 def chain_relative_covariance(
     chain: ArrayLike, step_covariances: ArrayLike, i: int, j: int
 ) -> FloatArray:
@@ -95,12 +107,7 @@ def chain_relative_covariance(
     ``Ad(P_j)⁻¹ (Σ_k Ad(P_k) Q_k Ad(P_k)ᵀ) Ad(P_j)⁻ᵀ``. ``chain`` (N, 3) world poses,
     ``step_covariances`` (N - 1, 3, 3) as in :func:`pairwise_consistency`. No loop closure
     enters it. Raises :class:`LoopClosureError` for keys outside ``0 <= i < j < N``."""
-    p = np.asarray(chain, dtype=np.float64).reshape(-1, 3)
-    q = np.asarray(step_covariances, dtype=np.float64).reshape(-1, 3, 3)
-    if len(q) != len(p) - 1:
-        raise LoopClosureError(
-            f"need {len(p) - 1} step covariances for {len(p)} chain poses, got {len(q)}"
-        )
+    p, q = _chain_arrays(chain, step_covariances)
     if not 0 <= i < j < len(p):
         raise LoopClosureError(f"need 0 <= i < j < {len(p)}, got i={i}, j={j}")
     ad = _adjoint(p[i + 1 : j + 1])
@@ -139,13 +146,10 @@ def pairwise_consistency(
     jj = np.asarray(closures_j, dtype=np.int64).ravel()
     z = np.asarray(measured, dtype=np.float64).reshape(-1, 3)
     cz = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
-    p = np.asarray(chain, dtype=np.float64).reshape(-1, 3)
-    q = np.asarray(step_covariances, dtype=np.float64).reshape(-1, 3, 3)
-    m, n = len(ii), len(p)
-    if not (len(jj) == m and len(z) == m and len(cz) == m):
+    if not (len(jj) == len(ii) and len(z) == len(ii) and len(cz) == len(ii)):
         raise LoopClosureError("closure keys, measurements and covariances differ in length")
-    if len(q) != n - 1:
-        raise LoopClosureError(f"need {n - 1} step covariances for {n} chain poses, got {len(q)}")
+    p, q = _chain_arrays(chain, step_covariances)
+    m, n = len(ii), len(p)
     if m and (min(ii.min(), jj.min()) < 0 or max(ii.max(), jj.max()) >= n):
         raise LoopClosureError(f"closure keys outside the chain's 0..{n - 1}")
     if not drift_scale > 0:

@@ -193,6 +193,14 @@ def _robust_closure(
     return gtsam.BetweenFactorPose2(int(i), int(j), _pose2(z), noise)
 
 
+def _whitened_max_eig(rel: FloatArray, cov: FloatArray) -> float:
+    """Largest eigenvalue of the drift covariance ``rel`` (3, 3) whitened by the closure
+    covariance ``cov`` (3, 3): of L⁻¹ rel L⁻ᵀ with L Lᵀ = cov."""
+    lc = np.linalg.cholesky(cov)
+    w = np.linalg.solve(lc, np.linalg.solve(lc, rel).T)
+    return float(np.linalg.eigvalsh(0.5 * (w + w.T)).max())
+
+
 class PoseGraph:
     """Incremental 2-D pose graph (see the module docstring).
 
@@ -469,10 +477,7 @@ class PoseGraph:
         rel_cov = rel_cov * self.drift_scale
         total = rel_cov + cov
         d2 = float(err @ np.linalg.solve(total, err))
-        # drift whitened by the closure's covariance: L^-1 S L^-T, L L^T = cov
-        lc = np.linalg.cholesky(cov)
-        w = np.linalg.solve(lc, np.linalg.solve(lc, rel_cov).T)
-        lam = float(np.linalg.eigvalsh(0.5 * (w + w.T)).max())
+        lam = _whitened_max_eig(rel_cov, cov)
         self._last_drift_ratio = lam
         k = max(self.kernel_k_min, self.gate_sigmas * math.sqrt(max(lam, 0.0)))
         return d2, k
@@ -525,10 +530,10 @@ class PoseGraph:
         ratio = self._last_drift_ratio
         z = as_pose(measured, "measured").reshape(3)
         cov = as_covariance(covariance, "loop-closure covariance")
-        if self.info_from_chain:
-            ratio = self._chain_drift_ratio(int(i), int(j), cov)
         if gate and self.gate_chi2 is not None and d2 > self.gate_chi2:
             return self._park(i, j, z, cov, k, d2, f"χ² gate: {d2:.1f} > {self.gate_chi2:.1f}")
+        if gate and self.info_from_chain:  # only the information test below reads it
+            ratio = self._chain_drift_ratio(int(i), int(j), cov)
         if gate and ratio < self.min_drift_ratio:
             return LoopClosureDecision(
                 False,
@@ -796,9 +801,7 @@ class PoseGraph:
         if i > j:  # the closure's tangent is pose j's = lo's: carry the drift there
             ad = _pose2(se2_between(self._chain.view()[lo], self._chain.view()[hi])).AdjointMap()
             rel = ad @ rel @ ad.T
-        lc = np.linalg.cholesky(cov)
-        w = np.linalg.solve(lc, np.linalg.solve(lc, rel).T)
-        return float(np.linalg.eigvalsh(0.5 * (w + w.T)).max())
+        return _whitened_max_eig(rel, cov)
 
     def _check_key(self, k: int, name: str) -> None:
         if not isinstance(k, int | np.integer) or not 0 <= int(k) < self.n_poses:
