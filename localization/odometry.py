@@ -362,12 +362,15 @@ def correction_gate(
 def calibrated_prior(
     calibration: OdometerCalibration | None, noise: MotionNoise, odometry: ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
-    """The prior of a step: the reported motion (3,) corrected by the calibration (when it
-    is calibrated) and its (3, 3) covariance — the calibration's once calibrated, else
-    :meth:`MotionNoise.prior_covariance`. Raises :class:`PoseError` on a bad motion."""
+    """The prior of a step: the reported motion (3,) corrected by the calibration (by its
+    stored ``initial_offsets`` before it is calibrated) and its (3, 3) covariance — the
+    calibration's once calibrated, else :meth:`MotionNoise.prior_covariance` of the reported
+    motion. Raises :class:`PoseError` on a bad motion."""
     raw = as_pose(odometry, "odometry").reshape(3)
-    if calibration is None or not calibration.calibrated:
+    if calibration is None:
         return raw.copy(), noise.prior_covariance(raw)
+    if not calibration.calibrated:
+        return calibration.correct(raw), noise.prior_covariance(raw)
     cov = calibration.covariance()
     assert cov is not None
     return calibration.correct(raw), cov

@@ -212,7 +212,11 @@ def _planar_params(planar: PlanarConfig) -> PlanarParams:
 class CalibrationConfig(_Section):
     """Online odometer calibration (see :class:`localization.calibration.CalibrationParams`);
     off by default — enable it for an odometer with a systematic error (the seed's noisy
-    pose sensor); under bare commanded motion it was measured to hurt (docs/localization.md)."""
+    pose sensor); under bare commanded motion it was measured to hurt (docs/localization.md).
+    ``initial_offsets``: a stored calibration, the ``class_offsets`` of an earlier run
+    (:attr:`localization.calibration.OdometerCalibration.class_offsets`), applied until the
+    online estimate exists; ``pool_classes``: a class short of samples takes the other
+    class's offset."""
 
     enabled: bool = False
     window: int = CalibrationParams.window
@@ -225,6 +229,8 @@ class CalibrationConfig(_Section):
     max_offset_rad: float = CalibrationParams.max_offset_rad
     move_threshold: float = CalibrationParams.move_threshold
     turn_threshold: float = CalibrationParams.turn_threshold
+    initial_offsets: tuple[float, float, float, float] | None = CalibrationParams.initial_offsets
+    pool_classes: bool = CalibrationParams.pool_classes
 
 
 class HealthConfig(_Section):

@@ -15,6 +15,11 @@ closures are injected through :meth:`localization.Localizer.add_loop_closure` at
 measurement a plausible-looking random relative pose within 1 m / 0.8 rad that is wrong by at
 least 0.3 m or 0.15 rad), so that they form the given fraction of all closures.
 
+Where a preset's odometer calibration is on (``seed_noisy``), one run of its odometry in a
+separate house (:data:`CALIBRATION_HOUSE`) comes first, and its calibration's offsets start
+every episode's calibration (:func:`with_stored_calibration`; the KISS-ICP comparator keeps
+the library's calibration, :data:`KISS_COMPARATOR_CALIBRATION`).
+
 ATE is the translation RMSE against ground truth without alignment (every estimator starts at
 the true start pose); the SE(2)-aligned ATE is reported too.
 
@@ -481,6 +486,7 @@ def run_localization_ate(
     graph_only: bool = False,
     out_dir: Path | None = None,
     resume: bool = False,
+    warm_start: bool = True,
 ) -> LocalizationAteResult:
     """Run the experiment (see the module docstring). House/episode seeds are
     ``seed * 1000 + episode``; ``progress(preset, episode, EpisodeAte)`` is called after each
@@ -489,7 +495,9 @@ def run_localization_ate(
     (:func:`run_episode`). ``out_dir``: each finished episode is written to
     ``out_dir/episodes/`` at once; ``resume`` takes the episodes found there (same settings
     and numeric environment, else :class:`~semreg.errors.ConfigError`) instead of running
-    them again."""
+    them again. ``warm_start``: each preset's odometer calibration (where it is on and has
+    no ``initial_offsets``) starts from :func:`with_stored_calibration`, run once before the
+    episodes; the comparator gets the same."""
     from semreg._io import atomic_write_json
     from semreg.errors import ConfigError
 
@@ -498,6 +506,8 @@ def run_localization_ate(
     if any(not 0.0 <= f < 1.0 for f in outlier_fractions):
         raise ConfigError(f"outlier fractions must be in [0, 1), got {outlier_fractions}")
     cfgs = {p: (configs or {}).get(p) or config or default_experiment_config(p) for p in presets}
+    if warm_start:
+        cfgs = {p: with_stored_calibration(c, p, steps, image_size) for p, c in cfgs.items()}
     comps = {p: comparator_config(cfgs[p], p) for p in presets}
     settings: dict[str, Any] = {
         "n_episodes": n_episodes,
@@ -507,6 +517,7 @@ def run_localization_ate(
         "seed": seed,
         "image_size": image_size,
         "graph_only": graph_only,
+        "calibration_house": CALIBRATION_HOUSE if warm_start else None,
         "config": {p: c.model_dump(mode="json") for p, c in cfgs.items()},
         "numerics": numeric_environment(),
     }
@@ -621,6 +632,20 @@ SEED_NOISY_DRIFT_SCALE = 0.1
 SEED_NOISY_PRIOR_SETTING: dict[str, float] = {"prior_theta": 0.03, "prior_theta_per_rad": 0.3}
 
 
+#: ``seed_noisy`` odometer calibration: a class short of samples takes the other class's
+#: offset (``CalibrationConfig.pool_classes``). The small classes (turns in place, the yaw of
+#: straight moves) fill slowly, and until corrected their samples are drawn towards the
+#: uncorrected report: without pooling the learnt small-class offsets were 0.0207 m / 0.0139
+#: rad, with it 0.0227 m / 0.0156 rad, against the simulator's 0.025 m / 0.0157 rad in every
+#: class (sixteenth session, docs/results).
+SEED_NOISY_CALIBRATION_SETTING: dict[str, Any] = {"pool_classes": True}
+
+#: The house of the calibration run that gives the stored calibration
+#: (:func:`with_stored_calibration`): outside the experiment's houses (``seed * 1000 +
+#: episode``, 0–9019 for seeds 0–9) and the online pipeline's (900001–900020).
+CALIBRATION_HOUSE = 99_999
+
+
 #: Both presets: the closure information test against the odometry chain's drift rather
 #: than the current marginals (``GraphConfig.info_from_chain``). With the marginals, a closure
 #: accepted at a revisit made the revisit's other closures "redundant", and they were dropped
@@ -636,7 +661,9 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     ``localization.pipeline.PLANAR_SETTING`` (the correlative search as a second start), with
     the reported motion's covariance matched to the preset's odometry source.
     ``seed_noisy`` reports the executed motion through a biased pose sensor, so the online
-    odometer calibration is on, with :data:`SEED_NOISY_PRIOR_SETTING` before it has samples,
+    odometer calibration is on (pooled, :data:`SEED_NOISY_CALIBRATION_SETTING`), with
+    :data:`SEED_NOISY_PRIOR_SETTING` before it has samples (the experiment also starts it
+    from a stored calibration, :func:`with_stored_calibration`),
     and the planar odometry keeps a persistent map (:data:`SEED_NOISY_MAP_SETTING`) and
     takes the heading the walls' directions measure (:data:`SEED_NOISY_WALL_SETTING`), and
     every depth pixel is back-projected along its Redwood block's ray
@@ -668,7 +695,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
         icp={"backend": "planar"},
         cloud=SEED_NOISY_CLOUD_SETTING,
         planar={**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING, **SEED_NOISY_WALL_SETTING},
-        calibration={"enabled": True},
+        calibration={"enabled": True, **SEED_NOISY_CALIBRATION_SETTING},
         graph={"drift_scale": SEED_NOISY_DRIFT_SCALE, **GRAPH_SETTING},
         noise=SEED_NOISY_PRIOR_SETTING,
     )
@@ -685,14 +712,62 @@ KISS_COMPARATOR_NOISE: dict[str, dict[str, float]] = {
 }
 
 
+def stored_calibration(
+    preset: str, config: LocalizerConfig, steps: int, image_size: int
+) -> tuple[float, float, float, float] | None:
+    """The odometer calibration the robot brings to the experiment's houses: ``config``'s
+    odometry run over one episode of ``preset`` in :data:`CALIBRATION_HOUSE` (``steps``
+    steps, ``image_size``² depth), its calibration's ``class_offsets`` at the end. None when
+    the calibration is off or never had enough samples. Deterministic (the house, the
+    policy and the noise are seeded)."""
+    if not config.calibration.enabled:
+        return None
+    rec = record_episode(preset, CALIBRATION_HOUSE, steps, image_size)
+    odo = make_odometry(config, rec.camera)
+    for k in range(len(rec.poses)):
+        odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3))
+    cal = getattr(odo, "calibration", None)
+    return cal.class_offsets if cal is not None and cal.calibrated else None
+
+
+def with_stored_calibration(
+    config: LocalizerConfig, preset: str, steps: int, image_size: int
+) -> LocalizerConfig:
+    """``config`` with :func:`stored_calibration` as its calibration's ``initial_offsets``
+    (unchanged when the calibration is off, already has initial offsets, or the
+    calibration run never calibrated). An odometer's systematic error belongs to the robot,
+    not the house, so a calibration learnt once is where a run starts; without it the
+    first ``min_samples`` steps of every episode take the biased report (house 3001: 12
+    partial turns in place facing one wall at steps 36–48, each over-reported by 2.5 cm,
+    before the calibration has its 30 samples; docs/results, sixteenth session)."""
+    if not config.calibration.enabled or config.calibration.initial_offsets is not None:
+        return config
+    offs = stored_calibration(preset, config, steps, image_size)
+    if offs is None:
+        return config
+    return _with_section(config, "calibration", {"initial_offsets": list(offs)})
+
+
+#: The KISS-ICP comparator's calibration: the library's online calibration only, without the
+#: planar setting's pooled classes and stored calibration. With both, over the first 17
+#: ``seed_noisy`` episodes, KISS-ICP's mean ATE went 0.138 -> 0.209 m (house 2: 0.114 ->
+#: 0.619 m) while the planar odometry's went 0.059 -> 0.045 m; the comparator keeps the
+#: calibration every earlier table measured it with (sixteenth session, docs/results).
+KISS_COMPARATOR_CALIBRATION: dict[str, Any] = {"initial_offsets": None, "pool_classes": False}
+
+
 def comparator_config(config: LocalizerConfig, preset: str) -> LocalizerConfig:
     """The setting of the comparator odometry the graph does not use: ``config`` with the
     other backend (KISS-ICP for a planar graph, planar for a KISS-ICP one) and, for KISS-ICP,
     the preset's :data:`KISS_COMPARATOR_NOISE` over its ``noise`` section, so a prior
-    tuned for the planar step does not change the comparator (issue's (b))."""
+    tuned for the planar step does not change the comparator (issue's (b)), and
+    :data:`KISS_COMPARATOR_CALIBRATION` over its ``calibration`` section."""
     other = "kiss" if config.icp.backend != "kiss" else "planar"
     cfg = _with_backend(config, other)
-    noise = KISS_COMPARATOR_NOISE.get(preset) if other == "kiss" else None
+    if other != "kiss":
+        return cfg
+    cfg = _with_section(cfg, "calibration", KISS_COMPARATOR_CALIBRATION)
+    noise = KISS_COMPARATOR_NOISE.get(preset)
     return _with_section(cfg, "noise", noise) if noise else cfg
 
 
@@ -766,6 +841,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="only dead reckoning, the graph's own odometry and the pose graph (same numbers "
         "and draws for those; skips KISS-ICP and the filter)",
     )
+    ap.add_argument(
+        "--no-warm-start",
+        action="store_true",
+        help="start every episode's odometer calibration from nothing instead of the "
+        "calibration run's offsets (house CALIBRATION_HOUSE)",
+    )
     args = ap.parse_args(argv)
 
     def progress(preset: str, ep: int, e: EpisodeAte) -> None:
@@ -802,6 +883,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             graph_only=args.graph_only,
             out_dir=args.out,
             resume=args.resume,
+            warm_start=not args.no_warm_start,
         )
     except (SemregError, LocalizationError) as exc:
         print(f"error: {exc}", file=sys.stderr)

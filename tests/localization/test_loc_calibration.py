@@ -129,3 +129,66 @@ def test_fallback_steps_still_widen_the_next_gate_with_calibration_on() -> None:
         blank[30:32, 30:32] = 2.0
         odo.step(blank, (0.25, 0.0, 0.0))  # few points: prior fallback
         assert np.trace(odo._pending_cov) > 0
+
+
+def test_stored_offsets_correct_from_the_first_step_until_the_online_estimate() -> None:
+    rng = np.random.default_rng(11)
+    true = _motions(80, rng)
+    rep = _seed_odometer(true, rng)
+    stored = (0.025, 0.025, 0.0157, 0.0157)
+    cal = OdometerCalibration(CalibrationParams(initial_offsets=stored))
+    fresh = OdometerCalibration()
+    assert not cal.calibrated and cal.covariance() is None
+    assert cal.class_offsets == stored
+    # before any sample: the stored offsets apply, the fresh calibration passes the report
+    np.testing.assert_array_equal(fresh.correct(rep[0]), rep[0])
+    early = np.array([cal.correct(u) for u in rep[:20]])
+    assert np.abs(early - true[:20]).mean() < np.abs(rep[:20] - true[:20]).mean() / 3
+    verified = true + rng.normal(0, [0.004, 0.004, 0.002], true.shape)
+    for u, v in zip(rep[:60], verified[:60], strict=True):
+        cal.update(u, v)
+    assert cal.calibrated  # the online estimate took over, with its own covariance
+    assert cal.covariance() is not None
+    assert cal.offsets[0] == pytest.approx(0.025, abs=0.002)
+
+
+def test_stored_offsets_fill_a_class_without_samples_and_bad_ones_raise() -> None:
+    stored = (0.02, 0.03, 0.01, 0.015)
+    cal = OdometerCalibration(CalibrationParams(min_samples=5, window=10, initial_offsets=stored))
+    for _ in range(10):  # only turns in place: the large-motion classes get no samples
+        cal.update((0.03, 0.0, 0.03), (0.0, 0.0, 0.0))
+    assert cal.calibrated
+    assert cal.class_offsets == pytest.approx((0.03, 0.03, 0.03, 0.015))
+    for bad in ((0.2, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, math.nan), (0.0, 0.0, 0.0)):
+        with pytest.raises(LocalizationConfigError):
+            CalibrationParams(initial_offsets=bad)  # type: ignore[arg-type]
+
+
+def test_pooled_classes_correct_small_motions_with_the_large_class_offset() -> None:
+    rng = np.random.default_rng(7)
+    n = 30  # arcs only (forward and turning): the small classes get no samples
+    true = np.stack(
+        [
+            0.25 + rng.normal(0, 0.01, n),
+            rng.normal(0, 0.005, n),
+            rng.choice([-1.0, 1.0], n) * 0.17 + rng.normal(0, 0.01, n),
+        ],
+        axis=1,
+    )
+    rep = _seed_odometer(true, rng)
+    verified = true + rng.normal(0, [0.004, 0.004, 0.002], true.shape)
+    pooled = OdometerCalibration(CalibrationParams(min_samples=10, pool_classes=True))
+    plain = OdometerCalibration(CalibrationParams(min_samples=10))
+    for u, v in zip(rep, verified, strict=True):
+        pooled.update(u, v)
+        plain.update(u, v)
+    assert pooled.calibrated and plain.calibrated
+    o = pooled.class_offsets
+    # a turn in place's displacement takes the moves' distance offset, a move's yaw the turns'
+    assert o[0] == o[1] and o[0] == pytest.approx(0.025, abs=0.003)
+    assert o[2] == o[3] and o[2] == pytest.approx(0.0157, abs=0.002)
+    assert plain.class_offsets[0] == 0.0 and plain.class_offsets[2] == 0.0
+    assert plain.class_offsets[1] == o[1] and plain.class_offsets[3] == o[3]
+    small_turn = np.array([0.04, 0.0, 0.03])  # a small displacement with a small yaw
+    np.testing.assert_allclose(pooled.correct(small_turn), [0.04 - o[0], 0.0, 0.03 - o[2]])
+    np.testing.assert_allclose(plain.correct(small_turn), small_turn, atol=1e-12)

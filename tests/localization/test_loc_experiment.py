@@ -99,7 +99,8 @@ def test_a_stopped_run_resumes_from_its_episode_files(
 
     monkeypatch.setattr(exp, "record_episode", spy)
     again = run(resume=True)
-    assert recorded == [1]
+    # the calibration run (house CALIBRATION_HOUSE) comes first: its offsets are settings
+    assert recorded == [exp.CALIBRATION_HOUSE, 1]
     assert [e.ate for e in again.episodes] == [e.ate for e in full.episodes]
     assert again.episodes[0].seconds == full.episodes[0].seconds  # taken, not re-run
     # refused before anything runs: no --resume, other settings, a broken file
@@ -114,7 +115,7 @@ def test_a_stopped_run_resumes_from_its_episode_files(
     (tmp_path / "episodes" / "seed_noisy_000.json").write_text("{")
     with pytest.raises(FormatError):
         run(resume=True)
-    assert recorded == []
+    assert set(recorded) <= {exp.CALIBRATION_HOUSE}  # no episode was run
 
 
 def test_the_kiss_icp_comparator_keeps_its_own_prior_and_is_the_one_run() -> None:
@@ -476,3 +477,67 @@ def test_true_closures_an_early_batch_check_rejects_get_a_second_chance() -> Non
     assert kept_on == kept_off == 0  # no false closure is kept either way: the loss is true ones
     assert with_off > 1.2 * ate_clean["off"], (with_off, ate_clean)
     assert with_on <= 1.2 * ate_clean["on"], (with_on, ate_clean)
+
+
+def test_the_experiment_starts_the_calibration_from_a_calibration_run(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    pytest.importorskip("semreg.sim")
+    from evaluation.experiments import localization_ate as exp
+    from localization.pipeline import make_odometry
+
+    cfg = exp.default_experiment_config("seed_noisy")
+    assert cfg.calibration.enabled and cfg.calibration.pool_classes
+    assert cfg.calibration.initial_offsets is None
+    offs = exp.stored_calibration("seed_noisy", cfg, 100, 48)
+    assert offs is not None
+    assert offs[1] == pytest.approx(0.025, abs=0.005)  # the simulator's odometer: 2.5 cm
+    assert offs[3] == pytest.approx(0.0157, abs=0.004)  # and 0.0157 rad
+    warm = exp.with_stored_calibration(cfg, "seed_noisy", 100, 48)
+    assert warm.calibration.initial_offsets == pytest.approx(offs)
+    # the first step of an episode already takes the stored offsets
+    rec = exp.record_episode("seed_noisy", 4, 3, 48)
+    odo, fresh = make_odometry(warm, rec.camera), make_odometry(cfg, rec.camera)
+    for o in (odo, fresh):
+        o.step(rec.depth[0], np.zeros(3))
+    s_warm, s_fresh = (o.step(rec.depth[1], rec.odometry[1]) for o in (odo, fresh))
+    np.testing.assert_array_equal(s_fresh.prior, rec.odometry[1])
+    assert s_warm.prior is not None
+    rho = np.hypot(*rec.odometry[1][:2])
+    assert np.hypot(*s_warm.prior[:2]) == pytest.approx(rho - (offs[1] if rho >= 0.05 else offs[0]))
+    # no run where there is nothing to calibrate or the offsets are already given
+    runs: list[int] = []
+    real = exp.record_episode
+
+    def spy(preset: str, house_seed: int, steps: int, size: int) -> exp.Recording:
+        runs.append(house_seed)
+        return real(preset, house_seed, steps, size)
+
+    monkeypatch.setattr(exp, "record_episode", spy)
+    act = exp.default_experiment_config("actuation_only")
+    assert exp.with_stored_calibration(act, "actuation_only", 100, 48) is act
+    assert exp.with_stored_calibration(warm, "seed_noisy", 100, 48) is warm
+    assert runs == []
+    # the run records the offsets (part of the resume fingerprint); the comparator gets them
+    res = exp.run_localization_ate(
+        n_episodes=1, steps=100, presets=("seed_noisy",), outlier_fractions=(0.0,), image_size=48
+    )
+    assert runs == [exp.CALIBRATION_HOUSE, 0]
+    assert res.settings["calibration_house"] == exp.CALIBRATION_HOUSE
+    assert res.settings["config"]["seed_noisy"]["calibration"]["initial_offsets"] == (
+        pytest.approx(offs)
+    )
+    # the KISS-ICP comparator keeps the library's calibration (the stored one hurt it)
+    comp = res.settings["comparator"]["seed_noisy"]["calibration"]
+    assert comp["enabled"] and comp["initial_offsets"] is None and not comp["pool_classes"]
+    cold = exp.run_localization_ate(
+        n_episodes=1,
+        steps=100,
+        presets=("seed_noisy",),
+        outlier_fractions=(0.0,),
+        image_size=48,
+        graph_only=True,
+        warm_start=False,
+    )
+    assert cold.settings["config"]["seed_noisy"]["calibration"]["initial_offsets"] is None
+    assert cold.settings["calibration_house"] is None
