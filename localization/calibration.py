@@ -41,9 +41,10 @@ without pooling they stay uncorrected for most of a run: over 36 ``seed_noisy`` 
 of the simulator's odometer (true offsets 0.025 m and 0.0157 rad in every class) the
 planar odometry's samples give 0.0207 m and 0.0139 rad for the small classes against
 0.0245 m and 0.0158 rad for the large ones. With ``pool_classes`` a small class is
-corrected by the large class's offset from the start, and the learnt small-class offsets
-are 0.0227 m and 0.0156 rad. The first ``min_samples`` steps (30–60 steps of a run) get
-no correction at all unless a stored calibration (``initial_offsets``) covers them; an
+corrected by the large class's offset as soon as the calibration has its ``min_samples``,
+and the learnt small-class offsets are 0.0227 m and 0.0156 rad. The first ``min_samples``
+steps (30–60 steps of a run) get no correction at all unless a stored calibration
+(``initial_offsets``) covers them; an
 odometer's systematic error is a property of the robot, so the offsets learnt in one run
 are a valid start for the next (docs/localization.md).
 """
@@ -75,13 +76,14 @@ class CalibrationParams:
     ``initial_offsets``: ``(o_ρ small, o_ρ moves, o_θ small, o_θ turns)`` of a stored
     calibration of this odometer (e.g. :attr:`OdometerCalibration.class_offsets` at the end
     of an earlier run), applied from the first step until the online estimate has
-    ``min_samples``; the prior keeps the uncalibrated covariance until then, and a class the
-    online estimate cannot fill keeps its stored offset. None: no correction before the
-    online estimate. ``pool_classes``: a class with fewer than ``min_samples // 2`` samples
-    takes the other class's offset of the same quantity (moves ↔ small displacements, turns
-    ↔ small heading changes) instead of none. Why: the small classes fill slowly (10–20 %
-    of the steps), and their samples are pulled towards the uncorrected prior until they
-    are corrected (module docstring, "Pooling")."""
+    ``min_samples``; the prior keeps the uncalibrated covariance until then. None (or all
+    zeros, stored as None): no correction before the online estimate. ``pool_classes``: a
+    class with fewer than ``min_samples // 2`` samples takes the other class's online
+    offset of the same quantity (moves ↔ small displacements, turns ↔ small heading
+    changes) instead of none. A class's offset is therefore its own samples' median, else
+    (pooled) the other class's, else its stored offset, else 0. Why pooling: the small
+    classes fill slowly (10–20 % of the steps), and their samples are pulled towards the
+    uncorrected report until they are corrected (module docstring, "Pooling")."""
 
     window: int = 300
     min_samples: int = 30
@@ -106,20 +108,34 @@ class CalibrationParams:
         if not all(math.isfinite(v) and v > 0 for v in vals):
             raise LocalizationConfigError(f"calibration scales must be finite and > 0: {vals}")
         if self.initial_offsets is not None:
-            offs = tuple(float(v) for v in self.initial_offsets)
+            given = self.initial_offsets
+            try:
+                if isinstance(given, (str, bytes)):
+                    raise TypeError("a string")
+                offs = tuple(float(v) for v in given)
+            except (TypeError, ValueError) as exc:
+                raise LocalizationConfigError(
+                    f"initial_offsets must be 4 finite numbers, got {given!r} ({exc})"
+                ) from exc
             if len(offs) != 4 or not all(math.isfinite(v) for v in offs):
                 raise LocalizationConfigError(
-                    f"initial_offsets must be 4 finite numbers, got {self.initial_offsets!r}"
+                    f"initial_offsets must be 4 finite numbers, got {given!r}"
                 )
-            if (
-                max(abs(offs[0]), abs(offs[1])) > self.max_offset_m
-                or max(abs(offs[2]), abs(offs[3])) > self.max_offset_rad
-            ):
+            if not _within_bounds(offs, self):
                 raise LocalizationConfigError(
                     f"initial_offsets {offs} beyond max_offset_m / max_offset_rad "
                     f"({self.max_offset_m}, {self.max_offset_rad})"
                 )
-            object.__setattr__(self, "initial_offsets", offs)
+            # zero offsets correct nothing; None keeps the report's bits (no polar round trip)
+            object.__setattr__(self, "initial_offsets", offs if any(offs) else None)
+
+
+def _within_bounds(offs: tuple[float, float, float, float], p: CalibrationParams) -> bool:
+    """Whether offsets ``(o_ρ small, o_ρ moves, o_θ small, o_θ turns)`` are within the
+    plausible ``max_offset_m`` / ``max_offset_rad``."""
+    return max(abs(offs[0]), abs(offs[1])) <= p.max_offset_m and (
+        max(abs(offs[2]), abs(offs[3])) <= p.max_offset_rad
+    )
 
 
 def _robust_sigma(x: FloatArray) -> float:
@@ -229,10 +245,7 @@ class OdometerCalibration:
             med(self._theta, 0, 2),
             med(self._theta, 1, 3),
         )
-        if (
-            max(abs(offs[0]), abs(offs[1])) > p.max_offset_m
-            or max(abs(offs[2]), abs(offs[3])) > p.max_offset_rad
-        ):
+        if not _within_bounds(offs, p):
             self._offsets, self._cov = fallback, None
             return
         corrected = np.array([self._apply_offsets(u, offs) for u, _, _ in self._pairs])

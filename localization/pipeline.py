@@ -232,6 +232,16 @@ class CalibrationConfig(_Section):
     initial_offsets: tuple[float, float, float, float] | None = CalibrationParams.initial_offsets
     pool_classes: bool = CalibrationParams.pool_classes
 
+    def __init__(self, **data: Any) -> None:
+        super().__init__(**data)
+        # value checks live in the component; run them now, not at the first Localizer
+        d = self.model_dump()
+        d.pop("enabled")
+        try:
+            CalibrationParams(**d)
+        except LocalizationConfigError as exc:
+            raise LocalizationConfigError(f"CalibrationConfig: {exc}") from exc
+
 
 class HealthConfig(_Section):
     """Fallback thresholds (see :class:`localization.odometry.HealthParams`)."""

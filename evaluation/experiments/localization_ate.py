@@ -317,11 +317,12 @@ def _episode_path(out_dir: Path, preset: str, episode: int) -> Path:
 
 
 def _load_episodes(
-    out_dir: Path, fingerprint: str, resume: bool
+    out_dir: Path, fingerprint: str | None, resume: bool
 ) -> dict[tuple[str, int], EpisodeAte]:
     """Episodes already in ``out_dir`` (empty when none). Raises
     :class:`~semreg.errors.ConfigError` when some exist but ``resume`` is off or they come
-    from other settings, :class:`~semreg.errors.FormatError` for an unreadable file — before
+    from other settings (not checked when ``fingerprint`` is None: the settings are not
+    complete yet), :class:`~semreg.errors.FormatError` for an unreadable file — before
     any episode runs."""
     from semreg.errors import ConfigError, FormatError
 
@@ -342,7 +343,7 @@ def _load_episodes(
             raise FormatError(f"{f} is not an episode file of this experiment ({exc})") from exc
         if version != EPISODE_FORMAT_VERSION:
             raise FormatError(f"{f} has format_version {version!r}")
-        if fp != fingerprint:
+        if fingerprint is not None and fp != fingerprint:
             raise ConfigError(f"{f} was run with other settings (or BLAS kernel); cannot resume")
         done[(e.preset, e.episode)] = e
     return done
@@ -495,9 +496,10 @@ def run_localization_ate(
     (:func:`run_episode`). ``out_dir``: each finished episode is written to
     ``out_dir/episodes/`` at once; ``resume`` takes the episodes found there (same settings
     and numeric environment, else :class:`~semreg.errors.ConfigError`) instead of running
-    them again. ``warm_start``: each preset's odometer calibration (where it is on and has
-    no ``initial_offsets``) starts from :func:`with_stored_calibration`, run once before the
-    episodes; the comparator gets the same."""
+    them again. ``warm_start``: each preset's odometer calibration (where it is on, has no
+    ``initial_offsets`` and the backend is planar) starts from
+    :func:`with_stored_calibration`, run once before the episodes (after the output folder's
+    own checks); the KISS-ICP comparator keeps :data:`KISS_COMPARATOR_CALIBRATION`."""
     from semreg._io import atomic_write_json
     from semreg.errors import ConfigError
 
@@ -506,8 +508,13 @@ def run_localization_ate(
     if any(not 0.0 <= f < 1.0 for f in outlier_fractions):
         raise ConfigError(f"outlier fractions must be in [0, 1), got {outlier_fractions}")
     cfgs = {p: (configs or {}).get(p) or config or default_experiment_config(p) for p in presets}
+    if out_dir is not None:  # a refused folder is refused before the calibration run
+        _load_episodes(out_dir, None, resume)
+    stored: list[str] = []  # the presets whose calibration starts from the calibration run
     if warm_start:
-        cfgs = {p: with_stored_calibration(c, p, steps, image_size) for p, c in cfgs.items()}
+        warm = {p: with_stored_calibration(c, p, steps, image_size) for p, c in cfgs.items()}
+        stored = [p for p in presets if warm[p] is not cfgs[p]]
+        cfgs = warm
     comps = {p: comparator_config(cfgs[p], p) for p in presets}
     settings: dict[str, Any] = {
         "n_episodes": n_episodes,
@@ -517,10 +524,11 @@ def run_localization_ate(
         "seed": seed,
         "image_size": image_size,
         "graph_only": graph_only,
-        "calibration_house": CALIBRATION_HOUSE if warm_start else None,
         "config": {p: c.model_dump(mode="json") for p, c in cfgs.items()},
         "numerics": numeric_environment(),
     }
+    if stored:  # only where a calibration run gave the offsets, so other runs' files stay valid
+        settings["calibration_house"] = {p: CALIBRATION_HOUSE for p in stored}
     if not graph_only:  # a graph-only run does not run the comparator: its files stay valid
         settings["comparator"] = {p: c.model_dump(mode="json") for p, c in comps.items()}
     result = LocalizationAteResult(settings=settings)
@@ -713,7 +721,7 @@ KISS_COMPARATOR_NOISE: dict[str, dict[str, float]] = {
 
 
 def stored_calibration(
-    preset: str, config: LocalizerConfig, steps: int, image_size: int
+    config: LocalizerConfig, preset: str, steps: int, image_size: int
 ) -> tuple[float, float, float, float] | None:
     """The odometer calibration the robot brings to the experiment's houses: ``config``'s
     odometry run over one episode of ``preset`` in :data:`CALIBRATION_HOUSE` (``steps``
@@ -739,10 +747,13 @@ def with_stored_calibration(
     not the house, so a calibration learnt once is where a run starts; without it the
     first ``min_samples`` steps of every episode take the biased report (house 3001: 12
     partial turns in place facing one wall at steps 36–48, each over-reported by 2.5 cm,
-    before the calibration has its 30 samples; docs/results, sixteenth session)."""
-    if not config.calibration.enabled or config.calibration.initial_offsets is not None:
+    before the calibration has its 30 samples; docs/results, sixteenth session). Only for the
+    planar backend: KISS-ICP was measured worse with it (:data:`KISS_COMPARATOR_CALIBRATION`),
+    and a KISS-ICP config is returned unchanged."""
+    c = config.calibration
+    if not c.enabled or c.initial_offsets is not None or config.icp.backend != "planar":
         return config
-    offs = stored_calibration(preset, config, steps, image_size)
+    offs = stored_calibration(config, preset, steps, image_size)
     if offs is None:
         return config
     return _with_section(config, "calibration", {"initial_offsets": list(offs)})

@@ -10,7 +10,8 @@ from conftest import Episode
 
 from localization.calibration import CalibrationParams, OdometerCalibration
 from localization.errors import LocalizationConfigError, PoseError
-from localization.odometry import CloudParams, KissIcpOdometry
+from localization.odometry import CloudParams, KissIcpOdometry, MotionNoise, calibrated_prior
+from localization.pipeline import CalibrationConfig
 
 
 def _motions(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -135,7 +136,7 @@ def test_stored_offsets_correct_from_the_first_step_until_the_online_estimate() 
     rng = np.random.default_rng(11)
     true = _motions(80, rng)
     rep = _seed_odometer(true, rng)
-    stored = (0.025, 0.025, 0.0157, 0.0157)
+    stored = (0.015, 0.015, 0.008, 0.008)  # an older, poorer calibration
     cal = OdometerCalibration(CalibrationParams(initial_offsets=stored))
     fresh = OdometerCalibration()
     assert not cal.calibrated and cal.covariance() is None
@@ -143,13 +144,20 @@ def test_stored_offsets_correct_from_the_first_step_until_the_online_estimate() 
     # before any sample: the stored offsets apply, the fresh calibration passes the report
     np.testing.assert_array_equal(fresh.correct(rep[0]), rep[0])
     early = np.array([cal.correct(u) for u in rep[:20]])
-    assert np.abs(early - true[:20]).mean() < np.abs(rep[:20] - true[:20]).mean() / 3
+    assert np.abs(early - true[:20]).mean() < np.abs(rep[:20] - true[:20]).mean() * 0.7
+    # the prior's covariance stays the uncalibrated one of the report until calibrated
+    noise = MotionNoise()
+    u, cov = calibrated_prior(cal, noise, rep[0])
+    np.testing.assert_array_equal(u, cal.correct(rep[0]))
+    np.testing.assert_array_equal(cov, noise.prior_covariance(rep[0]))
     verified = true + rng.normal(0, [0.004, 0.004, 0.002], true.shape)
     for u, v in zip(rep[:60], verified[:60], strict=True):
         cal.update(u, v)
     assert cal.calibrated  # the online estimate took over, with its own covariance
     assert cal.covariance() is not None
-    assert cal.offsets[0] == pytest.approx(0.025, abs=0.002)
+    assert cal.offsets[0] == pytest.approx(0.025, abs=0.002)  # not the stored 0.015
+    assert cal.offsets[1] == pytest.approx(0.0157, abs=0.001)
+    np.testing.assert_array_equal(calibrated_prior(cal, noise, rep[0])[1], cal.covariance())
 
 
 def test_stored_offsets_fill_a_class_without_samples_and_bad_ones_raise() -> None:
@@ -159,9 +167,32 @@ def test_stored_offsets_fill_a_class_without_samples_and_bad_ones_raise() -> Non
         cal.update((0.03, 0.0, 0.03), (0.0, 0.0, 0.0))
     assert cal.calibrated
     assert cal.class_offsets == pytest.approx((0.03, 0.03, 0.03, 0.015))
-    for bad in ((0.2, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, math.nan), (0.0, 0.0, 0.0)):
+    # implausible online offsets: back to the stored ones, uncalibrated
+    bad_run = OdometerCalibration(
+        CalibrationParams(min_samples=5, window=10, initial_offsets=stored)
+    )
+    for _ in range(10):
+        bad_run.update((0.45, 0.0, 0.3), (0.25, 0.0, 0.1))  # 0.2 m / 0.2 rad per step
+    assert not bad_run.calibrated and bad_run.class_offsets == stored
+    bads: tuple[object, ...] = (
+        (0.2, 0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0, math.nan),
+        (0.0, 0.0, 0.0),
+        "abcd",
+        "0000",
+        0.5,
+        (None, 0.0, 0.0, 0.0),
+    )
+    for bad in bads:
         with pytest.raises(LocalizationConfigError):
             CalibrationParams(initial_offsets=bad)  # type: ignore[arg-type]
+    # through the config, at construction (not at the first Localizer)
+    with pytest.raises(LocalizationConfigError):
+        CalibrationConfig(initial_offsets=(0.2, 0.0, 0.0, 0.0))
+    # all zeros correct nothing: stored as None, the report passes bit for bit
+    assert CalibrationParams(initial_offsets=(0.0, 0.0, 0.0, 0.0)).initial_offsets is None
+    zero = OdometerCalibration(CalibrationParams(initial_offsets=(0.0, 0.0, 0.0, 0.0)))
+    np.testing.assert_array_equal(zero.correct((0.2, 0.01, 0.3)), [0.2, 0.01, 0.3])
 
 
 def test_pooled_classes_correct_small_motions_with_the_large_class_offset() -> None:
@@ -192,3 +223,25 @@ def test_pooled_classes_correct_small_motions_with_the_large_class_offset() -> N
     small_turn = np.array([0.04, 0.0, 0.03])  # a small displacement with a small yaw
     np.testing.assert_allclose(pooled.correct(small_turn), [0.04 - o[0], 0.0, 0.03 - o[2]])
     np.testing.assert_allclose(plain.correct(small_turn), small_turn, atol=1e-12)
+
+
+def test_pooling_fills_either_class_and_falls_back_to_the_stored_offset() -> None:
+    p = CalibrationParams(min_samples=6, window=12, pool_classes=True)
+    # only turns in place: the moves' distance and the straight moves' yaw take theirs
+    cal = OdometerCalibration(p)
+    for _ in range(6):
+        cal.update((0.03, 0.0, 0.2), (0.01, 0.0, 0.18))  # 2 cm, 0.02 rad over-reported
+    assert cal.calibrated
+    assert cal.class_offsets == pytest.approx((0.02, 0.02, 0.02, 0.02))
+    # only straight moves with no yaw at all: the heading classes have no samples, and a
+    # stored offset fills them (without one, 0)
+    stored = (0.01, 0.01, 0.005, 0.006)
+    for initial, want in ((None, (0.0, 0.0)), (stored, (0.005, 0.006))):
+        c = OdometerCalibration(
+            CalibrationParams(min_samples=6, window=12, pool_classes=True, initial_offsets=initial)
+        )
+        for _ in range(6):
+            c.update((0.27, 0.0, 0.0), (0.25, 0.0, 0.0))
+        assert c.calibrated
+        assert c.class_offsets[:2] == pytest.approx((0.02, 0.02))
+        assert c.class_offsets[2:] == pytest.approx(want)

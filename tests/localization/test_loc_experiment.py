@@ -107,15 +107,19 @@ def test_a_stopped_run_resumes_from_its_episode_files(
     recorded.clear()
     with pytest.raises(ConfigError, match="resume"):
         run()
+    assert recorded == []  # refused before the calibration run too
     with pytest.raises(ConfigError, match="other settings"):
         run(image_size=48, resume=True)
+    # the settings hold the calibration run's offsets, so that one runs; no episode does
+    assert set(recorded) <= {exp.CALIBRATION_HOUSE}
+    recorded.clear()
     # the CLI says so in one line and exits with 2
     argv = ["--episodes", "2", "--steps", "30", "--presets", "seed_noisy", "--size", "32"]
     assert exp.main([*argv, "--graph-only", "--out", str(tmp_path)]) == 2
     (tmp_path / "episodes" / "seed_noisy_000.json").write_text("{")
     with pytest.raises(FormatError):
         run(resume=True)
-    assert set(recorded) <= {exp.CALIBRATION_HOUSE}  # no episode was run
+    assert recorded == []
 
 
 def test_the_kiss_icp_comparator_keeps_its_own_prior_and_is_the_one_run() -> None:
@@ -489,12 +493,12 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
     cfg = exp.default_experiment_config("seed_noisy")
     assert cfg.calibration.enabled and cfg.calibration.pool_classes
     assert cfg.calibration.initial_offsets is None
-    offs = exp.stored_calibration("seed_noisy", cfg, 100, 48)
+    offs = exp.stored_calibration(cfg, "seed_noisy", 100, 48)
     assert offs is not None
     assert offs[1] == pytest.approx(0.025, abs=0.005)  # the simulator's odometer: 2.5 cm
     assert offs[3] == pytest.approx(0.0157, abs=0.004)  # and 0.0157 rad
     warm = exp.with_stored_calibration(cfg, "seed_noisy", 100, 48)
-    assert warm.calibration.initial_offsets == pytest.approx(offs)
+    assert warm.calibration.initial_offsets == offs
     # the first step of an episode already takes the stored offsets
     rec = exp.record_episode("seed_noisy", 4, 3, 48)
     odo, fresh = make_odometry(warm, rec.camera), make_odometry(cfg, rec.camera)
@@ -517,16 +521,16 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
     act = exp.default_experiment_config("actuation_only")
     assert exp.with_stored_calibration(act, "actuation_only", 100, 48) is act
     assert exp.with_stored_calibration(warm, "seed_noisy", 100, 48) is warm
+    kiss = exp._with_backend(cfg, "kiss")  # measured worse with it: left alone
+    assert exp.with_stored_calibration(kiss, "seed_noisy", 100, 48) is kiss
     assert runs == []
     # the run records the offsets (part of the resume fingerprint); the comparator gets them
     res = exp.run_localization_ate(
         n_episodes=1, steps=100, presets=("seed_noisy",), outlier_fractions=(0.0,), image_size=48
     )
     assert runs == [exp.CALIBRATION_HOUSE, 0]
-    assert res.settings["calibration_house"] == exp.CALIBRATION_HOUSE
-    assert res.settings["config"]["seed_noisy"]["calibration"]["initial_offsets"] == (
-        pytest.approx(offs)
-    )
+    assert res.settings["calibration_house"] == {"seed_noisy": exp.CALIBRATION_HOUSE}
+    assert res.settings["config"]["seed_noisy"]["calibration"]["initial_offsets"] == list(offs)
     # the KISS-ICP comparator keeps the library's calibration (the stored one hurt it)
     comp = res.settings["comparator"]["seed_noisy"]["calibration"]
     assert comp["enabled"] and comp["initial_offsets"] is None and not comp["pool_classes"]
@@ -540,4 +544,4 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
         warm_start=False,
     )
     assert cold.settings["config"]["seed_noisy"]["calibration"]["initial_offsets"] is None
-    assert cold.settings["calibration_house"] is None
+    assert "calibration_house" not in cold.settings
