@@ -112,6 +112,14 @@ class _Section(BaseModel):
             super().__init__(**data)
         except ValidationError as exc:
             raise LocalizationConfigError(f"{type(self).__name__}: {exc}") from exc
+        # value checks that live in the component run now, not at make_odometry / Localizer
+        try:
+            self._check_values()
+        except LocalizationConfigError as exc:
+            raise LocalizationConfigError(f"{type(self).__name__}: {exc}") from exc
+
+    def _check_values(self) -> None:
+        """Build the section's component parameters to run their checks (none here)."""
 
 
 class CloudConfig(_Section):
@@ -192,13 +200,8 @@ class PlanarConfig(_Section):
     wall_grid_refine: bool = PlanarParams.wall_grid_refine
     wall_grid_frames: int = Field(default=PlanarParams.wall_grid_frames, ge=1)
 
-    def __init__(self, **data: Any) -> None:
-        super().__init__(**data)
-        # value checks live in the component; run them now, not at make_odometry
-        try:
-            _planar_params(self)
-        except LocalizationConfigError as exc:
-            raise LocalizationConfigError(f"PlanarConfig: {exc}") from exc
+    def _check_values(self) -> None:
+        _planar_params(self)
 
 
 def _planar_params(planar: PlanarConfig) -> PlanarParams:
@@ -232,15 +235,14 @@ class CalibrationConfig(_Section):
     initial_offsets: tuple[float, float, float, float] | None = CalibrationParams.initial_offsets
     pool_classes: bool = CalibrationParams.pool_classes
 
-    def __init__(self, **data: Any) -> None:
-        super().__init__(**data)
-        # value checks live in the component; run them now, not at the first Localizer
-        d = self.model_dump()
-        d.pop("enabled")
-        try:
-            CalibrationParams(**d)
-        except LocalizationConfigError as exc:
-            raise LocalizationConfigError(f"CalibrationConfig: {exc}") from exc
+    def _check_values(self) -> None:
+        _calibration_params(self)
+
+
+def _calibration_params(calibration: CalibrationConfig) -> CalibrationParams:
+    d = calibration.model_dump()
+    d.pop("enabled")
+    return CalibrationParams(**d)
 
 
 class HealthConfig(_Section):
@@ -325,13 +327,8 @@ class LoopConfig(_Section):
     gnc_inlier_chi2: float = Field(default=CHI2_3DOF_95, gt=0)
     gnc_every: int = 30
 
-    def __init__(self, **data: Any) -> None:
-        super().__init__(**data)
-        # value checks live in the component; run them now, not at the first Localizer
-        try:
-            _loop_params(self)
-        except LocalizationConfigError as exc:
-            raise LocalizationConfigError(f"LoopConfig: {exc}") from exc
+    def _check_values(self) -> None:
+        _loop_params(self)
 
 
 def _loop_params(loop: LoopConfig) -> LoopClosureParams:
@@ -449,8 +446,7 @@ def _make_kiss(
 
 def make_calibration(config: LocalizerConfig) -> CalibrationParams | None:
     """Calibration parameters from the config, or None when it is disabled."""
-    d = config.calibration.model_dump()
-    return CalibrationParams(**d) if d.pop("enabled") else None
+    return _calibration_params(config.calibration) if config.calibration.enabled else None
 
 
 def make_noise(config: LocalizerConfig) -> MotionNoise:

@@ -54,7 +54,7 @@ from localization import CameraModel, Localizer, LocalizerConfig
 from localization.errors import LocalizationConfigError, LocalizationError
 from localization.geometry import se2_between, se2_integrate, wrap_angle
 from localization.odometry import OdometryStep
-from localization.pipeline import PLANAR_SETTING, make_odometry
+from localization.pipeline import PLANAR_SETTING, OdometryBackend, make_odometry
 from localization.trajectory import ate
 
 FloatArray = NDArray[np.float64]
@@ -181,6 +181,16 @@ def _with_backend(config: LocalizerConfig, backend: str) -> LocalizerConfig:
     return _with_section(config, "icp", {"backend": backend})
 
 
+def _run_odometry(
+    config: LocalizerConfig, rec: Recording
+) -> tuple[OdometryBackend, list[OdometryStep]]:
+    """``config``'s odometry over the recording (the first frame without a motion) → the
+    odometry (its state at the end) and its steps."""
+    odo = make_odometry(config, rec.camera)
+    n = len(rec.poses)
+    return odo, [odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(n)]
+
+
 def run_episode(
     rec: Recording,
     config: LocalizerConfig,
@@ -206,10 +216,7 @@ def run_episode(
             cfg_b = comparator
         else:
             cfg_b = _with_backend(config, backend)
-        odo = make_odometry(cfg_b, rec.camera)
-        runs[backend] = [
-            odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3)) for k in range(n)
-        ]
+        runs[backend] = _run_odometry(cfg_b, rec)[1]
         trajs[f"icp_{backend}"] = se2_integrate(
             gt[0], np.array([s.delta for s in runs[backend][1:]])
         )
@@ -317,13 +324,12 @@ def _episode_path(out_dir: Path, preset: str, episode: int) -> Path:
 
 
 def _load_episodes(
-    out_dir: Path, fingerprint: str | None, resume: bool
-) -> dict[tuple[str, int], EpisodeAte]:
-    """Episodes already in ``out_dir`` (empty when none). Raises
-    :class:`~semreg.errors.ConfigError` when some exist but ``resume`` is off or they come
-    from other settings (not checked when ``fingerprint`` is None: the settings are not
-    complete yet), :class:`~semreg.errors.FormatError` for an unreadable file — before
-    any episode runs."""
+    out_dir: Path, resume: bool
+) -> dict[tuple[str, int], tuple[str, Path, EpisodeAte]]:
+    """Episodes already in ``out_dir`` with their settings' fingerprint and file (empty when
+    none). Raises :class:`~semreg.errors.ConfigError` when some exist but ``resume`` is off,
+    :class:`~semreg.errors.FormatError` for an unreadable file — before any episode runs;
+    :func:`_resumable` checks the fingerprints once the settings are complete."""
     from semreg.errors import ConfigError, FormatError
 
     files = sorted((out_dir / "episodes").glob("*.json"))
@@ -334,7 +340,7 @@ def _load_episodes(
             f"{out_dir} already holds {len(files)} episode(s); pass resume=True/--resume "
             "or another output folder"
         )
-    done: dict[tuple[str, int], EpisodeAte] = {}
+    found: dict[tuple[str, int], tuple[str, Path, EpisodeAte]] = {}
     for f in files:
         try:
             d = json.loads(f.read_text())
@@ -343,10 +349,21 @@ def _load_episodes(
             raise FormatError(f"{f} is not an episode file of this experiment ({exc})") from exc
         if version != EPISODE_FORMAT_VERSION:
             raise FormatError(f"{f} has format_version {version!r}")
-        if fingerprint is not None and fp != fingerprint:
+        found[(e.preset, e.episode)] = (fp, f, e)
+    return found
+
+
+def _resumable(
+    found: dict[tuple[str, int], tuple[str, Path, EpisodeAte]], fingerprint: str
+) -> dict[tuple[str, int], EpisodeAte]:
+    """The episodes of :func:`_load_episodes`; :class:`~semreg.errors.ConfigError` when one
+    was run with other settings."""
+    from semreg.errors import ConfigError
+
+    for fp, f, _ in found.values():
+        if fp != fingerprint:
             raise ConfigError(f"{f} was run with other settings (or BLAS kernel); cannot resume")
-        done[(e.preset, e.episode)] = e
-    return done
+    return {key: e for key, (_, _, e) in found.items()}
 
 
 @dataclass
@@ -508,8 +525,8 @@ def run_localization_ate(
     if any(not 0.0 <= f < 1.0 for f in outlier_fractions):
         raise ConfigError(f"outlier fractions must be in [0, 1), got {outlier_fractions}")
     cfgs = {p: (configs or {}).get(p) or config or default_experiment_config(p) for p in presets}
-    if out_dir is not None:  # a refused folder is refused before the calibration run
-        _load_episodes(out_dir, None, resume)
+    # a refused folder is refused before the calibration run
+    found = _load_episodes(out_dir, resume) if out_dir is not None else {}
     stored: list[str] = []  # the presets whose calibration starts from the calibration run
     if warm_start:
         warm = {p: with_stored_calibration(c, p, steps, image_size) for p, c in cfgs.items()}
@@ -533,7 +550,7 @@ def run_localization_ate(
         settings["comparator"] = {p: c.model_dump(mode="json") for p, c in comps.items()}
     result = LocalizationAteResult(settings=settings)
     fingerprint = _fingerprint(result.settings)
-    done = _load_episodes(out_dir, fingerprint, resume) if out_dir is not None else {}
+    done = _resumable(found, fingerprint)
     for preset in presets:
         for ep in range(n_episodes):
             e = done.get((preset, ep))
@@ -730,11 +747,8 @@ def stored_calibration(
     policy and the noise are seeded)."""
     if not config.calibration.enabled:
         return None
-    rec = record_episode(preset, CALIBRATION_HOUSE, steps, image_size)
-    odo = make_odometry(config, rec.camera)
-    for k in range(len(rec.poses)):
-        odo.step(rec.depth[k], rec.odometry[k] if k else np.zeros(3))
-    cal = getattr(odo, "calibration", None)
+    odo, _ = _run_odometry(config, record_episode(preset, CALIBRATION_HOUSE, steps, image_size))
+    cal = odo.calibration
     return cal.class_offsets if cal is not None and cal.calibrated else None
 
 

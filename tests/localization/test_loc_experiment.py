@@ -18,6 +18,21 @@ if TYPE_CHECKING:
     from evaluation.experiments.localization_ate import Recording
 
 
+def _spy_recordings(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """From now on, the house seed of every episode the experiment records, in order."""
+    from evaluation.experiments import localization_ate as exp
+
+    recorded: list[int] = []
+    real = exp.record_episode
+
+    def spy(preset: str, house_seed: int, steps: int, size: int) -> Recording:
+        recorded.append(house_seed)
+        return real(preset, house_seed, steps, size)
+
+    monkeypatch.setattr(exp, "record_episode", spy)
+    return recorded
+
+
 def test_tiny_localization_ate_run() -> None:
     pytest.importorskip("semreg.sim")
     from evaluation.experiments.localization_ate import explore_action, run_localization_ate
@@ -90,14 +105,7 @@ def test_a_stopped_run_resumes_from_its_episode_files(
     assert full.settings["numerics"]["numpy"] == np.__version__
     # a run stopped after episode 0: drop episode 1's file, resume; only episode 1 is recorded
     (tmp_path / "episodes" / "seed_noisy_001.json").unlink()
-    recorded: list[int] = []
-    real = exp.record_episode
-
-    def spy(preset: str, house_seed: int, steps: int, size: int) -> exp.Recording:
-        recorded.append(house_seed)
-        return real(preset, house_seed, steps, size)
-
-    monkeypatch.setattr(exp, "record_episode", spy)
+    recorded = _spy_recordings(monkeypatch)
     again = run(resume=True)
     # the calibration run (house CALIBRATION_HOUSE) comes first: its offsets are settings
     assert recorded == [exp.CALIBRATION_HOUSE, 1]
@@ -510,14 +518,7 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
     rho = np.hypot(*rec.odometry[1][:2])
     assert np.hypot(*s_warm.prior[:2]) == pytest.approx(rho - (offs[1] if rho >= 0.05 else offs[0]))
     # no run where there is nothing to calibrate or the offsets are already given
-    runs: list[int] = []
-    real = exp.record_episode
-
-    def spy(preset: str, house_seed: int, steps: int, size: int) -> exp.Recording:
-        runs.append(house_seed)
-        return real(preset, house_seed, steps, size)
-
-    monkeypatch.setattr(exp, "record_episode", spy)
+    runs = _spy_recordings(monkeypatch)
     act = exp.default_experiment_config("actuation_only")
     assert exp.with_stored_calibration(act, "actuation_only", 100, 48) is act
     assert exp.with_stored_calibration(warm, "seed_noisy", 100, 48) is warm
