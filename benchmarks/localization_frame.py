@@ -132,6 +132,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         acfg = LocalizerConfig(icp={"backend": "planar"}, planar=PLANAR_SETTING)
     cloc = Localizer(ccfg, cam, (0.0, 0.0, 0.0))
     t_cfull = _timed(cloc.step, depths, odo)
+    # as the experiment runs it: started from a stored calibration (offsets and prior σ) of
+    # a short calibration run, so the first frames already take the calibrated prior
+    t_kfull: list[float] | None = None
+    try:
+        from evaluation.experiments.localization_ate import with_stored_calibration
+
+        kcfg = with_stored_calibration(ccfg, "seed_noisy", 120, 64)
+        if kcfg is not ccfg:
+            kloc = Localizer(kcfg, cam, (0.0, 0.0, 0.0))
+            t_kfull = _timed(kloc.step, depths, odo)
+    except ImportError:  # no simulator: no calibration run
+        pass
     # the same without the wall-direction heading (twelfth session), and with the window map
     # and neither (the seed_noisy setting before the eleventh session)
     nd = ccfg.model_dump()
@@ -185,6 +197,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         (
             "Localizer.step pose_graph, experiment setting (seed_noisy), median / p90",
             f"{ms(t_cfull):.2f} / {ms(t_cfull, 90):.2f} ms",
+        ),
+        (
+            "  the same started from a stored calibration, median / p90",
+            "not run (no simulator)"
+            if t_kfull is None
+            else f"{ms(t_kfull):.2f} / {ms(t_kfull, 90):.2f} ms",
         ),
         (
             "  the same without the wall-direction heading (wall_sigma 0), median / p90",

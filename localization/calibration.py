@@ -44,9 +44,10 @@ planar odometry's samples give 0.0207 m and 0.0139 rad for the small classes aga
 corrected by the large class's offset as soon as the calibration has its ``min_samples``,
 and the learnt small-class offsets are 0.0227 m and 0.0156 rad. The first ``min_samples``
 steps (30–60 steps of a run) get no correction at all unless a stored calibration
-(``initial_offsets``) covers them; an
-odometer's systematic error is a property of the robot, so the offsets learnt in one run
-are a valid start for the next (docs/localization.md).
+(``initial_offsets``) covers them, and they keep the uncalibrated prior's σ unless the
+stored calibration also gives its σ (``initial_sigma``). An odometer's systematic error and
+its random spread are properties of the robot, so what one run learnt is a valid start for
+the next (docs/localization.md); the online estimate replaces both once it has its samples.
 """
 
 from __future__ import annotations
@@ -76,8 +77,15 @@ class CalibrationParams:
     ``initial_offsets``: ``(o_ρ small, o_ρ moves, o_θ small, o_θ turns)`` of a stored
     calibration of this odometer (e.g. :attr:`OdometerCalibration.class_offsets` at the end
     of an earlier run), applied from the first step until the online estimate has
-    ``min_samples``; the prior keeps the uncalibrated covariance until then. None (or all
-    zeros, stored as None): no correction before the online estimate. ``pool_classes``: a
+    ``min_samples``. None (or all zeros, stored as None): no correction before the online
+    estimate. ``initial_sigma``: ``(σ_xy [m], σ_θ [rad])`` of the stored calibration's
+    corrected prior (:attr:`OdometerCalibration.prior_sigma` of the same earlier run), the
+    prior's σ until the online estimate has ``min_samples`` (floored like the online one);
+    None: the uncalibrated prior's covariance until then. Why both: with the offsets alone
+    the first 30–60 steps kept the uncalibrated σ (about 1.7° per step under the
+    experiment's ``seed_noisy`` setting) for a prior that is accurate to 0.06°, and the
+    scan matcher's heading errors on a young map (up to 1.2° in one step) turned the whole
+    run (docs/results/localization.md, seventeenth session). ``pool_classes``: a
     class with fewer than ``min_samples // 2`` samples takes the other class's online
     offset of the same quantity (moves ↔ small displacements, turns ↔ small heading
     changes) instead of none. A class's offset is therefore its own samples' median, else
@@ -96,6 +104,7 @@ class CalibrationParams:
     move_threshold: float = 0.05
     turn_threshold: float = 0.05
     initial_offsets: tuple[float, float, float, float] | None = None
+    initial_sigma: tuple[float, float] | None = None
     pool_classes: bool = False
 
     def __post_init__(self) -> None:
@@ -108,19 +117,8 @@ class CalibrationParams:
         if not all(math.isfinite(v) and v > 0 for v in vals):
             raise LocalizationConfigError(f"calibration scales must be finite and > 0: {vals}")
         if self.initial_offsets is not None:
-            given = self.initial_offsets
-            try:
-                if isinstance(given, (str, bytes)):
-                    raise TypeError("a string")
-                offs = tuple(float(v) for v in given)
-            except (TypeError, ValueError) as exc:
-                raise LocalizationConfigError(
-                    f"initial_offsets must be 4 finite numbers, got {given!r} ({exc})"
-                ) from exc
-            if len(offs) != 4 or not all(math.isfinite(v) for v in offs):
-                raise LocalizationConfigError(
-                    f"initial_offsets must be 4 finite numbers, got {given!r}"
-                )
+            offs4 = _numbers(self.initial_offsets, 4, "initial_offsets", "finite numbers")
+            offs = (offs4[0], offs4[1], offs4[2], offs4[3])
             if not _within_bounds(offs, self):
                 raise LocalizationConfigError(
                     f"initial_offsets {offs} beyond max_offset_m / max_offset_rad "
@@ -128,6 +126,27 @@ class CalibrationParams:
                 )
             # zero offsets correct nothing; None keeps the report's bits (no polar round trip)
             object.__setattr__(self, "initial_offsets", offs if any(offs) else None)
+        if self.initial_sigma is not None:
+            sig = _numbers(self.initial_sigma, 2, "initial_sigma", "finite numbers > 0 (m, rad)")
+            if not all(v > 0 for v in sig):
+                raise LocalizationConfigError(
+                    f"initial_sigma must be 2 finite numbers > 0 (m, rad), got {sig!r}"
+                )
+            object.__setattr__(self, "initial_sigma", (sig[0], sig[1]))
+
+
+def _numbers(given: object, n: int, name: str, what: str) -> tuple[float, ...]:
+    """``given`` as ``n`` finite floats, else :class:`LocalizationConfigError` saying that
+    ``name`` must be ``n`` ``what`` (strings, scalars and None entries included)."""
+    try:
+        if isinstance(given, (str, bytes)):
+            raise TypeError("a string")
+        vals = tuple(float(v) for v in given)  # type: ignore[attr-defined]
+    except (TypeError, ValueError) as exc:
+        raise LocalizationConfigError(f"{name} must be {n} {what}, got {given!r} ({exc})") from exc
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise LocalizationConfigError(f"{name} must be {n} {what}, got {given!r}")
+    return vals
 
 
 def _within_bounds(offs: tuple[float, float, float, float], p: CalibrationParams) -> bool:
@@ -158,6 +177,10 @@ class OdometerCalibration:
         self._initial = self.params.initial_offsets
         self._offsets = self._initial or (0.0, 0.0, 0.0, 0.0)
         self._cov: FloatArray | None = None
+        self._initial_cov: FloatArray | None = None
+        if self.params.initial_sigma is not None:
+            sxy, sth = self.params.initial_sigma
+            self._initial_cov = self._floored_cov(sxy, sth)
 
     @property
     def offsets(self) -> tuple[float, float]:
@@ -202,6 +225,24 @@ class OdometerCalibration:
     def covariance(self) -> FloatArray | None:
         """(3, 3) covariance of a corrected prior (base frame), or None until calibrated."""
         return None if self._cov is None else self._cov.copy()
+
+    def initial_covariance(self) -> FloatArray | None:
+        """(3, 3) covariance of the prior before the online estimate exists (base frame): the
+        stored calibration's (``initial_sigma``, floored), or None without one."""
+        return None if self._initial_cov is None else self._initial_cov.copy()
+
+    @property
+    def prior_sigma(self) -> tuple[float, float] | None:
+        """``(σ_xy [m], σ_θ [rad])`` of the calibrated prior (the value to store as a later
+        run's ``initial_sigma``), or None until calibrated."""
+        if self._cov is None:
+            return None
+        return math.sqrt(float(self._cov[0, 0])), math.sqrt(float(self._cov[2, 2]))
+
+    def _floored_cov(self, sxy: float, sth: float) -> FloatArray:
+        sxy = max(sxy, self.params.floor_xy)
+        sth = max(sth, self.params.floor_theta)
+        return np.diag([sxy**2, sxy**2, sth**2])
 
     def interrupt(self) -> None:
         """Mark a step without verification (fallback, partial): the next sample starts a
@@ -265,10 +306,8 @@ class OdometerCalibration:
         if not np.all(np.isfinite(slope)):
             return
         sig = np.sqrt(slope) * p.sigma_inflation
-        sxy = max(float(max(sig[0], sig[1])), p.floor_xy)
-        sth = max(float(sig[2]), p.floor_theta)
         self._offsets = offs
-        self._cov = np.diag([sxy**2, sxy**2, sth**2])
+        self._cov = self._floored_cov(float(max(sig[0], sig[1])), float(sig[2]))
 
 
 def _lag_residuals(

@@ -364,13 +364,16 @@ def calibrated_prior(
 ) -> tuple[FloatArray, FloatArray]:
     """The prior of a step: the reported motion (3,) corrected by the calibration (by its
     stored ``initial_offsets`` before it is calibrated) and its (3, 3) covariance — the
-    calibration's once calibrated, else :meth:`MotionNoise.prior_covariance` of the reported
-    motion. Raises :class:`PoseError` on a bad motion."""
+    calibration's once calibrated, before that the stored calibration's
+    (:meth:`OdometerCalibration.initial_covariance`), else
+    :meth:`MotionNoise.prior_covariance` of the reported motion. Raises :class:`PoseError`
+    on a bad motion."""
     raw = as_pose(odometry, "odometry").reshape(3)
     if calibration is None:
         return raw.copy(), noise.prior_covariance(raw)
     if not calibration.calibrated:
-        return calibration.correct(raw), noise.prior_covariance(raw)
+        stored = calibration.initial_covariance()
+        return calibration.correct(raw), noise.prior_covariance(raw) if stored is None else stored
     cov = calibration.covariance()
     assert cov is not None
     return calibration.correct(raw), cov

@@ -218,8 +218,9 @@ class CalibrationConfig(_Section):
     pose sensor); under bare commanded motion it was measured to hurt (docs/localization.md).
     ``initial_offsets``: a stored calibration, the ``class_offsets`` of an earlier run
     (:attr:`localization.calibration.OdometerCalibration.class_offsets`), applied until the
-    online estimate exists; ``pool_classes``: a class short of samples takes the other
-    class's offset."""
+    online estimate exists; ``initial_sigma``: its prior's ``(σ_xy, σ_θ)``
+    (:attr:`localization.calibration.OdometerCalibration.prior_sigma`), the prior's σ until
+    then; ``pool_classes``: a class short of samples takes the other class's offset."""
 
     enabled: bool = False
     window: int = CalibrationParams.window
@@ -233,6 +234,7 @@ class CalibrationConfig(_Section):
     move_threshold: float = CalibrationParams.move_threshold
     turn_threshold: float = CalibrationParams.turn_threshold
     initial_offsets: tuple[float, float, float, float] | None = CalibrationParams.initial_offsets
+    initial_sigma: tuple[float, float] | None = CalibrationParams.initial_sigma
     pool_classes: bool = CalibrationParams.pool_classes
 
     def _check_values(self) -> None:

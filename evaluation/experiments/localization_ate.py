@@ -16,8 +16,9 @@ measurement a plausible-looking random relative pose within 1 m / 0.8 rad that i
 least 0.3 m or 0.15 rad), so that they form the given fraction of all closures.
 
 Where a preset's odometer calibration is on (``seed_noisy``), one run of its odometry in a
-separate house (:data:`CALIBRATION_HOUSE`) comes first, and its calibration's offsets start
-every episode's calibration (:func:`with_stored_calibration`; the KISS-ICP comparator keeps
+separate house (:data:`CALIBRATION_HOUSE`) comes first, and its calibration's offsets and
+prior σ start every episode's calibration (:func:`with_stored_calibration`; the KISS-ICP
+comparator keeps
 the library's calibration, :data:`KISS_COMPARATOR_CALIBRATION`).
 
 ATE is the translation RMSE against ground truth without alignment (every estimator starts at
@@ -513,8 +514,8 @@ def run_localization_ate(
     (:func:`run_episode`). ``out_dir``: each finished episode is written to
     ``out_dir/episodes/`` at once; ``resume`` takes the episodes found there (same settings
     and numeric environment, else :class:`~semreg.errors.ConfigError`) instead of running
-    them again. ``warm_start``: each preset's odometer calibration (where it is on, has no
-    ``initial_offsets`` and the backend is planar) starts from
+    them again. ``warm_start``: each preset's odometer calibration (where it is on, has
+    neither ``initial_offsets`` nor ``initial_sigma`` and the backend is planar) starts from
     :func:`with_stored_calibration`, run once before the episodes (after the output folder's
     own checks); the KISS-ICP comparator keeps :data:`KISS_COMPARATOR_CALIBRATION`."""
     from semreg._io import atomic_write_json
@@ -737,40 +738,62 @@ KISS_COMPARATOR_NOISE: dict[str, dict[str, float]] = {
 }
 
 
+@dataclass(frozen=True)
+class StoredCalibration:
+    """What a calibration run leaves for the next runs: the calibration's ``class_offsets``
+    ``(o_ρ small, o_ρ moves, o_θ small, o_θ turns)`` (m, m, rad, rad) and its calibrated
+    prior's ``sigma`` ``(σ_xy [m], σ_θ [rad])``
+    (:attr:`localization.calibration.OdometerCalibration.prior_sigma`)."""
+
+    offsets: tuple[float, float, float, float]
+    sigma: tuple[float, float]
+
+    def overrides(self) -> dict[str, list[float]]:
+        """The ``calibration`` section's fields that start a run from it."""
+        return {"initial_offsets": list(self.offsets), "initial_sigma": list(self.sigma)}
+
+
 def stored_calibration(
     config: LocalizerConfig, preset: str, steps: int, image_size: int
-) -> tuple[float, float, float, float] | None:
+) -> StoredCalibration | None:
     """The odometer calibration the robot brings to the experiment's houses: ``config``'s
     odometry run over one episode of ``preset`` in :data:`CALIBRATION_HOUSE` (``steps``
-    steps, ``image_size``² depth), its calibration's ``class_offsets`` at the end. None when
-    the calibration is off or never had enough samples. Deterministic (the house, the
-    policy and the noise are seeded)."""
+    steps, ``image_size``² depth), its calibration's ``class_offsets`` and ``prior_sigma``
+    at the end. None when the calibration is off or never had enough samples.
+    Deterministic (the house, the policy and the noise are seeded)."""
     if not config.calibration.enabled:
         return None
     odo, _ = _run_odometry(config, record_episode(preset, CALIBRATION_HOUSE, steps, image_size))
     cal = odo.calibration
-    return cal.class_offsets if cal is not None and cal.calibrated else None
+    if cal is None or cal.prior_sigma is None:
+        return None
+    return StoredCalibration(cal.class_offsets, cal.prior_sigma)
 
 
 def with_stored_calibration(
     config: LocalizerConfig, preset: str, steps: int, image_size: int
 ) -> LocalizerConfig:
     """``config`` with :func:`stored_calibration` as its calibration's ``initial_offsets``
-    (unchanged when the calibration is off, already has initial offsets, or the
-    calibration run never calibrated). An odometer's systematic error belongs to the robot,
-    not the house, so a calibration learnt once is where a run starts; without it the
-    first ``min_samples`` steps of every episode take the biased report (house 3001: 12
-    partial turns in place facing one wall at steps 36–48, each over-reported by 2.5 cm,
-    before the calibration has its 30 samples; docs/results, sixteenth session). Only for the
-    planar backend: KISS-ICP was measured worse with it (:data:`KISS_COMPARATOR_CALIBRATION`),
-    and a KISS-ICP config is returned unchanged."""
+    and ``initial_sigma`` (unchanged when the calibration is off, already has either, or the
+    calibration run never calibrated). An odometer's systematic error and its spread belong
+    to the robot, not the house, so a calibration learnt once is where a run starts. With
+    neither, the first ``min_samples`` steps of every episode take the biased report (house
+    3001: 12 partial turns in place facing one wall at steps 36–48, each over-reported by
+    2.5 cm, before the calibration has its 30 samples; sixteenth session); with the offsets
+    alone they take the uncalibrated σ (``SEED_NOISY_PRIOR_SETTING``: 1.7° and more per
+    step, for a corrected report accurate to 0.06°), and the scan matcher's heading errors
+    on a young map turn the whole run (house 8002, step 10: 1.2°; seventeenth session,
+    docs/results). Only for the planar backend: KISS-ICP was measured worse with the stored
+    offsets (:data:`KISS_COMPARATOR_CALIBRATION`), and a KISS-ICP config is returned
+    unchanged."""
     c = config.calibration
-    if not c.enabled or c.initial_offsets is not None or config.icp.backend != "planar":
+    given = c.initial_offsets is not None or c.initial_sigma is not None
+    if not c.enabled or given or config.icp.backend != "planar":
         return config
-    offs = stored_calibration(config, preset, steps, image_size)
-    if offs is None:
+    stored = stored_calibration(config, preset, steps, image_size)
+    if stored is None:
         return config
-    return _with_section(config, "calibration", {"initial_offsets": list(offs)})
+    return _with_section(config, "calibration", stored.overrides())
 
 
 #: The KISS-ICP comparator's calibration: the library's online calibration only, without the
@@ -778,7 +801,11 @@ def with_stored_calibration(
 #: ``seed_noisy`` episodes, KISS-ICP's mean ATE went 0.138 -> 0.209 m (house 2: 0.114 ->
 #: 0.619 m) while the planar odometry's went 0.059 -> 0.045 m; the comparator keeps the
 #: calibration every earlier table measured it with (sixteenth session, docs/results).
-KISS_COMPARATOR_CALIBRATION: dict[str, Any] = {"initial_offsets": None, "pool_classes": False}
+KISS_COMPARATOR_CALIBRATION: dict[str, Any] = {
+    "initial_offsets": None,
+    "initial_sigma": None,
+    "pool_classes": False,
+}
 
 
 def comparator_config(config: LocalizerConfig, preset: str) -> LocalizerConfig:
@@ -870,7 +897,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--no-warm-start",
         action="store_true",
         help="start every episode's odometer calibration from nothing instead of the "
-        "calibration run's offsets (house CALIBRATION_HOUSE)",
+        "calibration run's offsets and prior σ (house CALIBRATION_HOUSE)",
     )
     args = ap.parse_args(argv)
 

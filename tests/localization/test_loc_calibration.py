@@ -245,3 +245,71 @@ def test_pooling_fills_either_class_and_falls_back_to_the_stored_offset() -> Non
         assert c.calibrated
         assert c.class_offsets[:2] == pytest.approx((0.02, 0.02))
         assert c.class_offsets[2:] == pytest.approx(want)
+
+
+def test_a_stored_sigma_is_the_prior_covariance_until_the_online_estimate() -> None:
+    rng = np.random.default_rng(13)
+    true = _motions(80, rng)
+    rep = _seed_odometer(true, rng)
+    verified = true + rng.normal(0, [0.004, 0.004, 0.002], true.shape)
+    learnt = OdometerCalibration()
+    assert learnt.prior_sigma is None  # nothing to store before it is calibrated
+    for u, v in zip(rep, verified, strict=True):
+        learnt.update(u, v)
+    sigma = learnt.prior_sigma
+    assert sigma is not None
+    cov = learnt.covariance()
+    assert cov is not None
+    np.testing.assert_allclose(np.diag(cov), [sigma[0] ** 2, sigma[0] ** 2, sigma[1] ** 2])
+    # a later run starts from both: the stored σ is the prior's until it has min_samples
+    later = OdometerCalibration(
+        CalibrationParams(initial_offsets=learnt.class_offsets, initial_sigma=sigma)
+    )
+    noise = MotionNoise()
+    u, c0 = calibrated_prior(later, noise, rep[0])
+    np.testing.assert_array_equal(u, later.correct(rep[0]))
+    np.testing.assert_allclose(c0, cov)
+    assert not np.allclose(c0, noise.prior_covariance(rep[0]))  # not the report's σ
+    # with the offsets alone the report's σ stays (the sixteenth session's setting)
+    offsets_only = OdometerCalibration(CalibrationParams(initial_offsets=learnt.class_offsets))
+    assert offsets_only.initial_covariance() is None
+    np.testing.assert_array_equal(
+        calibrated_prior(offsets_only, noise, rep[0])[1], noise.prior_covariance(rep[0])
+    )
+    # the online estimate replaces it: a much poorer scan history gives a wider σ
+    noisy = true + rng.normal(0, [0.03, 0.03, 0.02], true.shape)
+    for u, v in zip(rep[:60], noisy[:60], strict=True):
+        later.update(u, v)
+    assert later.calibrated
+    online = later.covariance()
+    assert online is not None
+    np.testing.assert_array_equal(calibrated_prior(later, noise, rep[0])[1], online)
+    assert online[0, 0] > c0[0, 0]
+    # the floors apply to a stored σ as to the online one
+    tiny = OdometerCalibration(CalibrationParams(initial_sigma=(1e-5, 1e-6)))
+    p = tiny.params
+    c_tiny = tiny.initial_covariance()
+    assert c_tiny is not None
+    np.testing.assert_allclose(np.diag(c_tiny), [p.floor_xy**2, p.floor_xy**2, p.floor_theta**2])
+    # without stored offsets the report passes unchanged, under the stored σ
+    np.testing.assert_array_equal(tiny.correct(rep[0]), rep[0])
+
+
+def test_bad_stored_sigmas_raise_typed_errors() -> None:
+    bads: tuple[object, ...] = (
+        (0.0, 0.003),
+        (-0.01, 0.003),
+        (0.005, math.inf),
+        (0.005, math.nan),
+        (0.005,),
+        (0.005, 0.003, 0.003),
+        "ab",
+        0.005,
+        (None, 0.003),
+    )
+    for bad in bads:
+        with pytest.raises(LocalizationConfigError):
+            CalibrationParams(initial_sigma=bad)  # type: ignore[arg-type]
+    with pytest.raises(LocalizationConfigError):  # through the config, at construction
+        CalibrationConfig(initial_sigma=(0.005, -1.0))
+    assert CalibrationParams(initial_sigma=[0.005, 0.003]).initial_sigma == (0.005, 0.003)  # type: ignore[arg-type]

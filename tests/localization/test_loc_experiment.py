@@ -11,7 +11,7 @@ import pytest
 
 from localization import Localizer, LocalizerConfig
 from localization.geometry import se2_between, wrap_angle
-from localization.odometry import OdometryStep
+from localization.odometry import MotionNoise, OdometryStep
 from localization.trajectory import ate
 
 if TYPE_CHECKING:
@@ -500,13 +500,18 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
 
     cfg = exp.default_experiment_config("seed_noisy")
     assert cfg.calibration.enabled and cfg.calibration.pool_classes
-    assert cfg.calibration.initial_offsets is None
-    offs = exp.stored_calibration(cfg, "seed_noisy", 100, 48)
-    assert offs is not None
+    assert cfg.calibration.initial_offsets is None and cfg.calibration.initial_sigma is None
+    stored = exp.stored_calibration(cfg, "seed_noisy", 100, 48)
+    assert stored is not None
+    offs, sigma = stored.offsets, stored.sigma
     assert offs[1] == pytest.approx(0.025, abs=0.005)  # the simulator's odometer: 2.5 cm
     assert offs[3] == pytest.approx(0.0157, abs=0.004)  # and 0.0157 rad
+    # the calibrated prior's σ, far below the uncalibrated prior's of a 0.25 m step
+    unc = np.sqrt(np.diag(MotionNoise(**cfg.noise.model_dump()).prior_covariance((0.25, 0, 0))))
+    assert sigma[0] < unc[0] and sigma[1] < unc[2]
     warm = exp.with_stored_calibration(cfg, "seed_noisy", 100, 48)
     assert warm.calibration.initial_offsets == offs
+    assert warm.calibration.initial_sigma == sigma
     # the first step of an episode already takes the stored offsets
     rec = exp.record_episode("seed_noisy", 4, 3, 48)
     odo, fresh = make_odometry(warm, rec.camera), make_odometry(cfg, rec.camera)
@@ -517,11 +522,18 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
     assert s_warm.prior is not None
     rho = np.hypot(*rec.odometry[1][:2])
     assert np.hypot(*s_warm.prior[:2]) == pytest.approx(rho - (offs[1] if rho >= 0.05 else offs[0]))
+    # and the stored σ: the first step's prior covariance is the calibration run's
+    assert odo.calibration is not None and not odo.calibration.calibrated
+    c0 = odo.calibration.initial_covariance()
+    assert c0 is not None
+    np.testing.assert_allclose(c0, np.diag([sigma[0] ** 2, sigma[0] ** 2, sigma[1] ** 2]))
     # no run where there is nothing to calibrate or the offsets are already given
     runs = _spy_recordings(monkeypatch)
     act = exp.default_experiment_config("actuation_only")
     assert exp.with_stored_calibration(act, "actuation_only", 100, 48) is act
     assert exp.with_stored_calibration(warm, "seed_noisy", 100, 48) is warm
+    given_sigma = exp._with_section(cfg, "calibration", {"initial_sigma": [0.004, 0.002]})
+    assert exp.with_stored_calibration(given_sigma, "seed_noisy", 100, 48) is given_sigma
     kiss = exp._with_backend(cfg, "kiss")  # measured worse with it: left alone
     assert exp.with_stored_calibration(kiss, "seed_noisy", 100, 48) is kiss
     assert runs == []
@@ -532,9 +544,11 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
     assert runs == [exp.CALIBRATION_HOUSE, 0]
     assert res.settings["calibration_house"] == {"seed_noisy": exp.CALIBRATION_HOUSE}
     assert res.settings["config"]["seed_noisy"]["calibration"]["initial_offsets"] == list(offs)
+    assert res.settings["config"]["seed_noisy"]["calibration"]["initial_sigma"] == list(sigma)
     # the KISS-ICP comparator keeps the library's calibration (the stored one hurt it)
     comp = res.settings["comparator"]["seed_noisy"]["calibration"]
     assert comp["enabled"] and comp["initial_offsets"] is None and not comp["pool_classes"]
+    assert comp["initial_sigma"] is None
     cold = exp.run_localization_ate(
         n_episodes=1,
         steps=100,
@@ -545,4 +559,5 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
         warm_start=False,
     )
     assert cold.settings["config"]["seed_noisy"]["calibration"]["initial_offsets"] is None
+    assert cold.settings["config"]["seed_noisy"]["calibration"]["initial_sigma"] is None
     assert "calibration_house" not in cold.settings
