@@ -81,7 +81,13 @@ class CalibrationParams:
     estimate. ``initial_sigma``: ``(σ_xy [m], σ_θ [rad])`` of the stored calibration's
     corrected prior (:attr:`OdometerCalibration.prior_sigma` of the same earlier run), the
     prior's σ until the online estimate has ``min_samples`` (floored like the online one);
-    None: the uncalibrated prior's covariance until then. Why both: with the offsets alone
+    None: the uncalibrated prior's covariance until then. A stored σ makes the prior rule
+    the MAP step, so it must come from this odometer: one that does not describe it makes
+    the odometry deaf to the scan, and the online estimate does not recover, its samples
+    being pulled onto the wrong prior (on the biased ``seed_noisy`` odometer, offsets of
+    zero with the 5 mm / 3 mrad σ: mean ATE 0.97 m over 40 episodes; nothing in this class
+    tests a stored calibration, docs/localization.md, Known limits). Why both: with the
+    offsets alone
     the first 30–60 steps kept the uncalibrated σ (about 1.7° per step under the
     experiment's ``seed_noisy`` setting) for a prior that is accurate to 0.06°, and the
     scan matcher's heading errors on a young map (up to 1.2° in one step) turned the whole
