@@ -134,16 +134,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_cfull = _timed(cloc.step, depths, odo)
     # as the experiment runs it: started from a stored calibration (offsets and prior σ) of
     # a short calibration run, so the first frames already take the calibrated prior
+    # (a short calibration run, 120 steps at 64²: only the frames' cost is measured here)
     t_kfull: list[float] | None = None
+    k_note = "not run (no simulator)"
     try:
         from evaluation.experiments.localization_ate import with_stored_calibration
-
+    except ImportError:
+        with_stored_calibration = None  # type: ignore[assignment]
+    if with_stored_calibration is not None:
         kcfg = with_stored_calibration(ccfg, "seed_noisy", 120, 64)
         if kcfg is not ccfg:
             kloc = Localizer(kcfg, cam, (0.0, 0.0, 0.0))
             t_kfull = _timed(kloc.step, depths, odo)
-    except ImportError:  # no simulator: no calibration run
-        pass
+        else:
+            k_note = "not run (the calibration run did not calibrate)"
     # the same without the wall-direction heading (twelfth session), and with the window map
     # and neither (the seed_noisy setting before the eleventh session)
     nd = ccfg.model_dump()
@@ -200,9 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ),
         (
             "  the same started from a stored calibration, median / p90",
-            "not run (no simulator)"
-            if t_kfull is None
-            else f"{ms(t_kfull):.2f} / {ms(t_kfull, 90):.2f} ms",
+            k_note if t_kfull is None else f"{ms(t_kfull):.2f} / {ms(t_kfull, 90):.2f} ms",
         ),
         (
             "  the same without the wall-direction heading (wall_sigma 0), median / p90",

@@ -80,8 +80,11 @@ class CalibrationParams:
     ``min_samples``. None (or all zeros, stored as None): no correction before the online
     estimate. ``initial_sigma``: ``(σ_xy [m], σ_θ [rad])`` of the stored calibration's
     corrected prior (:attr:`OdometerCalibration.prior_sigma` of the same earlier run), the
-    prior's σ until the online estimate has ``min_samples`` (floored like the online one);
-    None: the uncalibrated prior's covariance until then. A stored σ makes the prior rule
+    prior's σ until the online estimate has ``min_samples`` (floored like the online one;
+    dropped for the uncalibrated covariance if the online offsets come out beyond
+    ``max_offset_m`` / ``max_offset_rad``); None: the uncalibrated prior's covariance until
+    then. A stored σ without stored offsets holds the *uncorrected* report tight: right
+    only for an odometer known to be unbiased. A stored σ makes the prior rule
     the MAP step, so it must come from this odometer: one that does not describe it makes
     the odometry deaf to the scan, and the online estimate does not recover, its samples
     being pulled onto the wrong prior (on the biased ``seed_noisy`` odometer, offsets of
@@ -134,7 +137,7 @@ class CalibrationParams:
             object.__setattr__(self, "initial_offsets", offs if any(offs) else None)
         if self.initial_sigma is not None:
             sig = _numbers(self.initial_sigma, 2, "initial_sigma", "finite numbers > 0 (m, rad)")
-            if not all(v > 0 for v in sig):
+            if not all(v > 0 and math.isfinite(v * v) for v in sig):
                 raise LocalizationConfigError(
                     f"initial_sigma must be 2 finite numbers > 0 (m, rad), got {sig!r}"
                 )
@@ -293,7 +296,9 @@ class OdometerCalibration:
             med(self._theta, 1, 3),
         )
         if not _within_bounds(offs, p):
-            self._offsets, self._cov = fallback, None
+            # implausible offsets say the stored calibration may not fit either: its σ would
+            # hold the prior tight on a report that is off, so the report's σ applies again
+            self._offsets, self._cov, self._initial_cov = fallback, None, None
             return
         corrected = np.array([self._apply_offsets(u, offs) for u, _, _ in self._pairs])
         verified = np.array([v for _, v, _ in self._pairs])

@@ -373,7 +373,8 @@ def calibrated_prior(
         return raw.copy(), noise.prior_covariance(raw)
     if not calibration.calibrated:
         stored = calibration.initial_covariance()
-        return calibration.correct(raw), noise.prior_covariance(raw) if stored is None else stored
+        before = noise.prior_covariance(raw) if stored is None else stored
+        return calibration.correct(raw), before
     cov = calibration.covariance()
     assert cov is not None
     return calibration.correct(raw), cov

@@ -545,7 +545,7 @@ def run_localization_ate(
         "config": {p: c.model_dump(mode="json") for p, c in cfgs.items()},
         "numerics": numeric_environment(),
     }
-    if stored:  # only where a calibration run gave the offsets, so other runs' files stay valid
+    if stored:  # only where a calibration run gave the offsets and σ: other runs' files stay valid
         settings["calibration_house"] = {p: CALIBRATION_HOUSE for p in stored}
     if not graph_only:  # a graph-only run does not run the comparator: its files stay valid
         settings["comparator"] = {p: c.model_dump(mode="json") for p, c in comps.items()}

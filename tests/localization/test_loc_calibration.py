@@ -307,9 +307,29 @@ def test_bad_stored_sigmas_raise_typed_errors() -> None:
         0.005,
         (None, 0.003),
     )
-    for bad in bads:
+    for bad in (*bads, (1e200, 0.003)):  # the last: its square overflows
         with pytest.raises(LocalizationConfigError):
             CalibrationParams(initial_sigma=bad)  # type: ignore[arg-type]
-    with pytest.raises(LocalizationConfigError):  # through the config, at construction
-        CalibrationConfig(initial_sigma=(0.005, -1.0))
+    for bad in ((0.005, -1.0), "ab"):  # through the config, at construction
+        with pytest.raises(LocalizationConfigError):
+            CalibrationConfig(initial_sigma=bad)  # type: ignore[arg-type]
     assert CalibrationParams(initial_sigma=[0.005, 0.003]).initial_sigma == (0.005, 0.003)  # type: ignore[arg-type]
+
+
+def test_implausible_online_offsets_drop_the_stored_sigma() -> None:
+    stored = (0.02, 0.03, 0.01, 0.015)
+    p = CalibrationParams(
+        min_samples=5, window=10, initial_offsets=stored, initial_sigma=(0.005, 0.003)
+    )
+    cal = OdometerCalibration(p)
+    noise = MotionNoise()
+    u = np.array([0.45, 0.0, 0.3])
+    np.testing.assert_allclose(
+        calibrated_prior(cal, noise, u)[1], np.diag([0.005**2, 0.005**2, 0.003**2])
+    )
+    for _ in range(10):
+        cal.update(u, (0.25, 0.0, 0.1))  # 0.2 m / 0.2 rad per step: beyond max_offset_*
+    # the offsets fall back to the stored ones, but the stored σ no longer holds the prior
+    assert not cal.calibrated and cal.class_offsets == stored
+    assert cal.initial_covariance() is None
+    np.testing.assert_array_equal(calibrated_prior(cal, noise, u)[1], noise.prior_covariance(u))

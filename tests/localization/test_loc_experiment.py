@@ -524,9 +524,10 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
     assert np.hypot(*s_warm.prior[:2]) == pytest.approx(rho - (offs[1] if rho >= 0.05 else offs[0]))
     # and the stored σ: the first step's prior covariance is the calibration run's
     assert odo.calibration is not None and not odo.calibration.calibrated
-    c0 = odo.calibration.initial_covariance()
-    assert c0 is not None
-    np.testing.assert_allclose(c0, np.diag([sigma[0] ** 2, sigma[0] ** 2, sigma[1] ** 2]))
+    want = np.diag([sigma[0] ** 2, sigma[0] ** 2, sigma[1] ** 2])
+    assert s_warm.prior_covariance is not None and s_fresh.prior_covariance is not None
+    np.testing.assert_allclose(s_warm.prior_covariance, want)
+    assert not np.allclose(s_fresh.prior_covariance, want)  # the report's σ without it
     # no run where there is nothing to calibrate or the offsets are already given
     runs = _spy_recordings(monkeypatch)
     act = exp.default_experiment_config("actuation_only")
