@@ -121,26 +121,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     # on for seed_noisy, off for the bare commands of actuation_only, whose wider prior also
     # widens the correlative window)
     try:
-        from evaluation.experiments.localization_ate import default_experiment_config
+        from evaluation.experiments.localization_ate import (
+            default_experiment_config,
+            with_stored_calibration,
+        )
 
         ccfg = default_experiment_config("seed_noisy")
         acfg = default_experiment_config("actuation_only")
     except ImportError:
+        with_stored_calibration = None  # type: ignore[assignment]
         ccfg = LocalizerConfig(
             icp={"backend": "planar"}, planar=PLANAR_SETTING, calibration={"enabled": True}
         )
         acfg = LocalizerConfig(icp={"backend": "planar"}, planar=PLANAR_SETTING)
     cloc = Localizer(ccfg, cam, (0.0, 0.0, 0.0))
     t_cfull = _timed(cloc.step, depths, odo)
-    # as the experiment runs it: started from a stored calibration (offsets and prior σ) of
-    # a short calibration run, so the first frames already take the calibrated prior
-    # (a short calibration run, 120 steps at 64²: only the frames' cost is measured here)
+    # as the experiment runs it: started from a stored calibration (offsets and prior σ), here
+    # of a short calibration run (120 steps at 64²: only the frames' cost is measured)
     t_kfull: list[float] | None = None
     k_note = "not run (no simulator)"
-    try:
-        from evaluation.experiments.localization_ate import with_stored_calibration
-    except ImportError:
-        with_stored_calibration = None  # type: ignore[assignment]
     if with_stored_calibration is not None:
         kcfg = with_stored_calibration(ccfg, "seed_noisy", 120, 64)
         if kcfg is not ccfg:

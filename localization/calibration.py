@@ -136,24 +136,26 @@ class CalibrationParams:
             # zero offsets correct nothing; None keeps the report's bits (no polar round trip)
             object.__setattr__(self, "initial_offsets", offs if any(offs) else None)
         if self.initial_sigma is not None:
-            sig = _numbers(self.initial_sigma, 2, "initial_sigma", "finite numbers > 0 (m, rad)")
-            if not all(v > 0 and math.isfinite(v * v) for v in sig):
-                raise LocalizationConfigError(
-                    f"initial_sigma must be 2 finite numbers > 0 (m, rad), got {sig!r}"
-                )
+            sig = _numbers(
+                self.initial_sigma, 2, "initial_sigma", "finite numbers > 0 (m, rad)", positive=True
+            )
             object.__setattr__(self, "initial_sigma", (sig[0], sig[1]))
 
 
-def _numbers(given: object, n: int, name: str, what: str) -> tuple[float, ...]:
-    """``given`` as ``n`` finite floats, else :class:`LocalizationConfigError` saying that
-    ``name`` must be ``n`` ``what`` (strings, scalars and None entries included)."""
+def _numbers(
+    given: object, n: int, name: str, what: str, positive: bool = False
+) -> tuple[float, ...]:
+    """``given`` as ``n`` finite floats (with ``positive``: each > 0, its square finite),
+    else :class:`LocalizationConfigError` saying that ``name`` must be ``n`` ``what``
+    (strings, scalars and None entries included)."""
     try:
         if isinstance(given, (str, bytes)):
             raise TypeError("a string")
         vals = tuple(float(v) for v in given)  # type: ignore[attr-defined]
     except (TypeError, ValueError) as exc:
         raise LocalizationConfigError(f"{name} must be {n} {what}, got {given!r} ({exc})") from exc
-    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+    ok = all(math.isfinite(v) and (not positive or (v > 0 and math.isfinite(v * v))) for v in vals)
+    if len(vals) != n or not ok:
         raise LocalizationConfigError(f"{name} must be {n} {what}, got {given!r}")
     return vals
 
