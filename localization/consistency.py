@@ -187,6 +187,53 @@ def pairwise_consistency(
     return np.asarray(d2, dtype=np.float64)
 
 
+def chain_consistency(
+    closures_i: ArrayLike,
+    closures_j: ArrayLike,
+    measured: ArrayLike,
+    covariances: ArrayLike,
+    chain: ArrayLike,
+    step_covariances: ArrayLike,
+    drift_scale: float = 1.0,
+) -> FloatArray:
+    """Squared Mahalanobis distances (M,) of each closure against the odometry chain alone:
+    the cycle ``z ⊕ (P_i⁻¹ P_j)⁻¹`` (identity when the closure agrees with the chain), as a
+    world-frame twist at ``P_i``, against ``drift_scale`` × the chain's covariance over the
+    steps between i and j plus the closure's own (about ``P_j``). No other closure enters
+    it, so it says how far a closure is from dead-reckoned odometry, independent of what
+    the graph has accepted. Arguments as in :func:`pairwise_consistency`; raises
+    :class:`LoopClosureError` on inconsistent shapes, keys outside the chain, equal keys
+    or a drift_scale that is not positive."""
+    ii = np.asarray(closures_i, dtype=np.int64).ravel()
+    jj = np.asarray(closures_j, dtype=np.int64).ravel()
+    z = np.asarray(measured, dtype=np.float64).reshape(-1, 3)
+    cz = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
+    if not (len(jj) == len(ii) and len(z) == len(ii) and len(cz) == len(ii)):
+        raise LoopClosureError("closure keys, measurements and covariances differ in length")
+    p, q = _chain_arrays(chain, step_covariances)
+    m, n = len(ii), len(p)
+    if m and (min(ii.min(), jj.min()) < 0 or max(ii.max(), jj.max()) >= n):
+        raise LoopClosureError(f"closure keys outside the chain's 0..{n - 1}")
+    if np.any(ii == jj):
+        raise LoopClosureError("a closure needs two different keys")
+    if not drift_scale > 0:
+        raise LoopClosureError(f"drift_scale must be positive, got {drift_scale}")
+    if m == 0:
+        return np.zeros(0)
+    ad = _adjoint(p[1:])
+    prefix = np.concatenate(
+        [np.zeros((1, 3, 3)), np.cumsum(ad @ q @ np.swapaxes(ad, -1, -2), axis=0)]
+    )
+    lo, hi = np.minimum(ii, jj), np.maximum(ii, jj)
+    adz = _adjoint(p[jj])
+    total = drift_scale * (prefix[hi] - prefix[lo]) + adz @ cz @ np.swapaxes(adz, -1, -2)
+    cyc = _compose(z, _inverse(_compose(_inverse(p[ii]), p[jj])))
+    w = (_adjoint(p[ii]) @ cyc[..., None])[..., 0]
+    total = 0.5 * (total + np.swapaxes(total, -1, -2)) + 1e-12 * np.eye(3)
+    d2 = np.einsum("...i,...i->...", w, np.linalg.solve(total, w[..., None])[..., 0])
+    return np.asarray(d2, dtype=np.float64)
+
+
 def max_consistent_set(consistent: ArrayLike, starts: int = 16) -> list[int]:
     """Indices (sorted) of a largest set of mutually consistent closures.
 

@@ -33,6 +33,8 @@ confirms through a short cycle (at most ``parked_cycle_steps`` odometry steps, g
 ``parked_confirm_chi2``), because across
 a long stretch almost any pair is "consistent" and a few uncorroborated false closures would
 outvote the two or three true ones of a sparse graph (measured, docs/localization.md).
+With ``parked_chain_chi2`` a parked closure far from the odometry chain itself takes no part
+(two false ones can confirm each other through a short cycle).
 
 After any update that added or removed a loop closure, the estimate of every pose is
 compared with the previous one; if some past pose moved by more than ``correction_threshold``
@@ -54,6 +56,7 @@ from numpy.typing import ArrayLike, NDArray
 from localization.consistency import (
     CHI2_3DOF_99,
     CHI2_3DOF_999,
+    chain_consistency,
     chain_poses,
     chain_relative_covariance,
     max_consistent_set,
@@ -251,6 +254,13 @@ class PoseGraph:
             (``benchmarks/localization_long.py``). Off by default: GNC's path depends on the
             problem it is given, and in 1 of the experiment's 400 episodes it kept a lone
             false closure that the full check removes (docs/results/localization.md).
+        parked_chain_chi2: when set, a parked closure takes part in the batch check (to be
+            re-admitted, or to confirm another parked closure) only while its cycle against
+            the odometry chain alone (:func:`~localization.consistency.chain_consistency`,
+            step covariances × ``drift_scale``) is within this χ²; None (default): every
+            parked closure does. Two false closures can confirm each other through a short
+            cycle and, being two, outvote a true closure that passed the gate; the consistency
+            check's removal of that one is final (measured, docs/results/localization.md).
         info_from_chain: the information test (``min_drift_ratio``) measures the drift of
             the odometry chain alone between the closure's poses (the step covariances ×
             ``drift_scale``, :func:`~localization.consistency.chain_relative_covariance`)
@@ -281,6 +291,7 @@ class PoseGraph:
         repark_removed: bool = True,
         condense_batch: bool = False,
         info_from_chain: bool = False,
+        parked_chain_chi2: float | None = None,
     ) -> None:
         p0 = as_pose(initial_pose, "initial_pose").reshape(3)
         if not all(math.isfinite(s) and s > 0 for s in prior_sigmas) or len(prior_sigmas) != 3:
@@ -314,6 +325,13 @@ class PoseGraph:
                 f"parked_confirm_chi2 must be finite and > 0, got {parked_confirm_chi2}"
             )
         self.parked_confirm_chi2 = parked_confirm_chi2
+        if parked_chain_chi2 is not None and not (
+            math.isfinite(parked_chain_chi2) and parked_chain_chi2 > 0
+        ):
+            raise LocalizationConfigError(
+                f"parked_chain_chi2 must be finite and > 0 or None, got {parked_chain_chi2}"
+            )
+        self.parked_chain_chi2 = parked_chain_chi2
         self.repark_removed = bool(repark_removed)
         self.condense_batch = bool(condense_batch)
         self.info_from_chain = bool(info_from_chain)
@@ -518,6 +536,17 @@ class PoseGraph:
             rows,
         )
 
+    def _chain_d2(self, recs: list[LoopClosureRecord]) -> FloatArray:
+        return chain_consistency(
+            [r.i for r in recs],
+            [r.j for r in recs],
+            np.array([r.measured for r in recs]),
+            np.array([r.covariance for r in recs]),
+            self._chain.view(),
+            self._step_covs.view(),
+            self.drift_scale,
+        )
+
     def add_loop_closure(
         self, i: int, j: int, measured: ArrayLike, covariance: ArrayLike, gate: bool = True
     ) -> LoopClosureDecision:
@@ -683,7 +712,16 @@ class PoseGraph:
             short = (hi - lo)[:, None] + (hi - lo)[None] - 2 * common <= self.parked_cycle_steps
             np.fill_diagonal(short, False)
             is_parked = np.arange(len(pool)) >= len(active)
-            use = ~is_parked | ((d2 <= self.parked_confirm_chi2) & short).any(axis=1)
+            pooled = ~is_parked
+            if self.parked_chain_chi2 is not None:
+                # a parked closure far from the odometry chain itself neither returns nor
+                # confirms another: two false ones can agree through a short cycle and outvote
+                # a true closure that passed the gate (docs/localization.md, house 8000)
+                pooled |= self._chain_d2(recs) <= self.parked_chain_chi2
+            else:
+                pooled |= is_parked
+            confirm = (d2 <= self.parked_confirm_chi2) & short & pooled[None, :]
+            use = ~is_parked | (pooled & confirm.any(axis=1))
             sel = np.flatnonzero(use)
             keep = {pool[sel[n]] for n in max_consistent_set(ok[np.ix_(sel, sel)])}
             inconsistent = [c for c in active if c not in keep]

@@ -291,6 +291,7 @@ class GraphConfig(_Section):
     repark_removed: bool = True
     condense_batch: bool = False
     info_from_chain: bool = False
+    parked_chain_chi2: float | None = None
     report_covariance: bool = True
 
 

@@ -604,6 +604,24 @@ ACTUATION_LOOP_SETTING: dict[str, float] = {
     "partial_ratio": 0.05,
 }
 
+#: ``actuation_only`` closure verification against a submap (``LoopConfig.submap``): the
+#: older keyframe merged with its ±3 neighbours, placed by the graph's estimate. A turn in
+#: place facing one wall leaves single keyframes that register with fitness 0.3–0.5 when
+#: the robot comes back (house 3001: no closure from its first 40 steps, the graph 0.544 m
+#: against KISS-ICP's 0.462 for the rest of the run; with the submap 0.070 m). All 200
+#: episodes, graph-only: mean 0.090 -> 0.080 m, 43 better and 8 worse by > 1 cm; it takes
+#: :data:`ACTUATION_PARKED_SETTING` with it, for the outlier runs (eighteenth session,
+#: docs/results/localization.md).
+ACTUATION_SUBMAP_SETTING: dict[str, int] = {"submap": 3}
+
+#: ``actuation_only`` parked closures (``GraphConfig.parked_chain_chi2``): a parked closure
+#: takes part in a batch check only while it is within χ²(3, 99.9 %) of the odometry chain
+#: alone. The submap's extra true closures bring proportionally more injected false ones,
+#: and in house 8000 (10 %) two of them, 1 -> 22 and 11 -> 33, parked by the gate at χ² 93
+#: and 80, confirmed each other through a short cycle and outvoted the true 2 -> 36 (4.13x
+#: the clean graph; 1.00x with the test).
+ACTUATION_PARKED_SETTING: dict[str, float] = {"parked_chain_chi2": 16.266}
+
 
 #: ``seed_noisy`` planar map: the persistent map (``PlanarParams.map_radius``) instead of the
 #: last 20 keyframes, so the odometry re-registers against a room's first map when it comes
@@ -697,7 +715,9 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     ``actuation_only`` reports the bare command while LoCoBot
     actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
-    and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`.
+    and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`,
+    closures verified against a submap (:data:`ACTUATION_SUBMAP_SETTING`) and the chain test
+    of parked closures (:data:`ACTUATION_PARKED_SETTING`).
     ``actuation_only`` uses :data:`PLANAR_DRIFT_SCALE`, ``seed_noisy``
     :data:`SEED_NOISY_DRIFT_SCALE`; both take the graph's default second chance for closures
     GNC removes (``GraphConfig.repark_removed``: with 30 % false closures house 4006 lost
@@ -707,8 +727,8 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
             icp={"backend": "planar"},
             planar=PLANAR_SETTING,
             calibration={"enabled": False},
-            graph={"drift_scale": PLANAR_DRIFT_SCALE, **GRAPH_SETTING},
-            loop=ACTUATION_LOOP_SETTING,
+            graph={"drift_scale": PLANAR_DRIFT_SCALE, **GRAPH_SETTING, **ACTUATION_PARKED_SETTING},
+            loop={**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING},
             noise={
                 "prior_xy": 0.05,
                 "prior_xy_per_m": 0.10,

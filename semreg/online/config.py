@@ -190,10 +190,13 @@ class LocalizationConfig(_Section):
     #: The default is the accuracy-first setting measured in docs/results/localization.md:
     #: planar point-to-line odometry with the correlative search, with the online odometer
     #: calibration (right for an exact or a biased odometer such as the simulator's
-    #: ``none`` / ``seed_noisy``; for bare commanded motion switch it off and take the partial
-    #: loop closures measured for it, ``{"calibration": {"enabled": False}, "loop":
-    #: evaluation.experiments.localization_ate.ACTUATION_LOOP_SETTING}``). ``{}`` = the
-    #: library defaults (KISS-ICP).
+    #: ``none`` / ``seed_noisy``; for bare commanded motion switch it off and take the loop
+    #: settings measured for it, ``{"calibration": {"enabled": False}, "loop":
+    #: {**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING}, "graph":
+    #: ACTUATION_PARKED_SETTING}`` from ``evaluation.experiments.localization_ate``; the
+    #: experiment's setting also has a wider prior and drift scale,
+    #: ``default_experiment_config("actuation_only")``). ``{}`` = the library defaults
+    #: (KISS-ICP).
     options: dict[str, dict[str, Any]] = Field(default_factory=_default_localization_options)
 
     @field_validator("mode", mode="before")

@@ -8,6 +8,8 @@ import pytest
 from localization.consistency import (
     CHI2_3DOF_95,
     CHI2_3DOF_99,
+    CHI2_3DOF_999,
+    chain_consistency,
     chain_poses,
     chain_relative_covariance,
     max_consistent_set,
@@ -466,3 +468,104 @@ def test_gnc_weights_belong_to_their_own_closures_after_a_readmission() -> None:
     assert report.readmitted == [0]
     assert sorted(report.kept) == [0, 1] and report.removed == [2], report
     assert report.weights[2] < 0.5 <= min(report.weights[0], report.weights[1])
+
+
+def test_chain_consistency_is_the_closures_distance_from_the_odometry_chain() -> None:
+    """Against the chain alone: an exact closure is at 0; a small error e (in j's frame)
+    is at eᵀ (s·C + Σ_z)⁻¹ e to first order, C the chain's relative covariance
+    (:func:`chain_relative_covariance`) and s the drift scale; under the noise model the
+    distance is χ²(3)-distributed."""
+    truth = _square_loop()
+    rel = se2_between(truth[:-1], truth[1:])
+    steps = np.repeat(ODO_COV[None], len(rel), 0)
+    i, j = np.array([0, 5, 30, 90]), np.array([44, 60, 31, 2])
+    z = np.array([se2_between(truth[a], truth[b]) for a, b in zip(i, j, strict=True)])
+    covs = np.repeat(LC_COV[None], len(i), 0)
+    np.testing.assert_allclose(chain_consistency(i, j, z, covs, truth, steps), 0.0, atol=1e-9)
+    e = np.array([0.01, -0.02, 0.004])
+    zs = z.copy()
+    for n in range(len(z)):  # perturb on the right: z ⊕ e
+        c, sn = np.cos(z[n, 2]), np.sin(z[n, 2])
+        zs[n] = z[n] + np.array([c * e[0] - sn * e[1], sn * e[0] + c * e[1], e[2]])
+    got = chain_consistency(i, j, zs, covs, truth, steps, drift_scale=2.0)
+    for n, (a, b) in enumerate(zip(i, j, strict=True)):
+        if a < b:  # chain_relative_covariance takes i < j
+            cov = 2.0 * chain_relative_covariance(truth, steps, a, b) + LC_COV
+            want = float(e @ np.linalg.solve(cov, e))
+            np.testing.assert_allclose(got[n], want, rtol=0.05)
+    assert got[3] > 0  # i > j is measured as well
+    rng = np.random.default_rng(3)
+    vals = []
+    for _ in range(300):
+        chain = chain_poses(truth[0], rel + rng.normal(0, ODO_SIG, rel.shape))
+        vals.append(chain_consistency(i, j, z + rng.normal(0, LC_SIG, z.shape), covs, chain, steps))
+    v = np.concatenate(vals)
+    assert 2.5 < v.mean() < 3.5 and np.mean(v > CHI2_3DOF_99) < 0.04
+
+
+def test_bad_chain_consistency_input_raises() -> None:
+    truth = _square_loop()
+    steps = np.repeat(ODO_COV[None], len(truth) - 1, 0)
+    z = np.zeros((1, 3))
+    with pytest.raises(LoopClosureError):
+        chain_consistency([0], [len(truth)], z, LC_COV[None], truth, steps)
+    with pytest.raises(LoopClosureError):
+        chain_consistency([3], [3], z, LC_COV[None], truth, steps)
+    with pytest.raises(LoopClosureError):
+        chain_consistency([0, 1], [5], z, LC_COV[None], truth, steps)
+    with pytest.raises(LoopClosureError):
+        chain_consistency([0], [5], z, LC_COV[None], truth, steps, drift_scale=0.0)
+    assert chain_consistency([], [], np.zeros((0, 3)), np.zeros((0, 3, 3)), truth, steps).shape == (
+        0,
+    )
+
+
+def _two_false_confirm_each_other(chain_chi2: float | None) -> tuple[PoseGraph, int, list[int]]:
+    """A true closure 0 → 44 that passes the gate, then two false ones, 1 → 22 and 11 → 33,
+    measured as if every pose from 22 on were 1 m further along x: each is far from the
+    odometry (parked by the gate), but their short cycle is exact, so they confirm each
+    other and, being two, are the largest consistent set of the batch check."""
+    truth = _square_loop()
+    g = _graph(truth, 6)
+    g.parked_chain_chi2 = chain_chi2
+    true_id = g.add_loop_closure(0, 44, se2_between(truth[0], truth[44]), LC_COV).closure_id
+    assert true_id is not None and g.loop_closures[true_id].active
+    bent = truth.copy()
+    bent[22:, 0] += 1.0
+    false_ids = []
+    for a, b in ((1, 22), (11, 33)):
+        dec = g.add_loop_closure(a, b, se2_between(bent[a], bent[b]), LC_COV)
+        assert not dec.accepted and dec.closure_id is not None and "parked" in dec.reason
+        false_ids.append(dec.closure_id)
+    return g, true_id, false_ids
+
+
+def test_parked_closures_far_from_the_chain_cannot_outvote_an_accepted_one() -> None:
+    """``parked_chain_chi2``: a parked closure takes part in the batch check only while it
+    is within that χ² of the odometry chain alone. Without it the two false closures of
+    :func:`_two_false_confirm_each_other` are re-admitted and the true one is removed for
+    good; with it the true one stays and the false ones stay parked."""
+    g, true_id, false_ids = _two_false_confirm_each_other(None)
+    report = g.verify_loop_closures()
+    assert true_id in report.inconsistent and set(false_ids) <= set(report.readmitted)
+    g, true_id, false_ids = _two_false_confirm_each_other(CHI2_3DOF_999)
+    recs = [g.loop_closures[c] for c in (true_id, *false_ids)]
+    d2 = g._chain_d2(recs)
+    assert d2[0] < CHI2_3DOF_999 < min(d2[1:]), d2
+    report = g.verify_loop_closures()
+    assert true_id in report.kept and report.readmitted == [] and report.inconsistent == []
+    assert all(g.loop_closures[c].parked and not g.loop_closures[c].active for c in false_ids)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(LocalizationConfigError):
+            PoseGraph(parked_chain_chi2=bad)
+
+
+def test_the_chain_test_leaves_a_parked_closure_near_the_chain_to_its_confirmation() -> None:
+    """A parked closure that agrees with the odometry chain is still re-admitted by its short
+    cycle (the pool's purpose: the gate turned it away against a bent estimate)."""
+    g, false_id, decisions, _ = _bent_graph(max_parked=100)
+    g.parked_chain_chi2 = CHI2_3DOF_999
+    parked = [d.closure_id for d in decisions if not d.accepted and d.closure_id is not None]
+    assert len(parked) >= 3
+    report = g.verify_loop_closures()
+    assert set(parked) <= set(report.readmitted) and false_id in report.inconsistent

@@ -11,6 +11,7 @@ import pytest
 
 from localization import Localizer, LocalizerConfig
 from localization.geometry import se2_between, wrap_angle
+from localization.graph import LoopClosureRecord
 from localization.odometry import MotionNoise, OdometryStep
 from localization.trajectory import ate
 
@@ -243,14 +244,21 @@ def test_before_settings_switch_the_new_checks_off() -> None:
     assert res.settings["config"]["seed_noisy"]["graph"]["pcm_chi2"] is None
 
 
-def _recorded(house: int, chain_info: bool = True) -> tuple[Recording, LocalizerConfig]:
+def _recorded(
+    house: int, chain_info: bool = True, submap: bool = True
+) -> tuple[Recording, LocalizerConfig]:
     """The recorded ``actuation_only`` episode of ``house`` (500 steps, 128² depth) and the
     experiment's configuration of it in ``pose_graph`` mode. ``chain_info=False``: with the
     information test on the marginals, as before the fifteenth session; the episodes of the
     mechanisms measured before it were chosen under that test, and the chain test repairs
     some of them by itself (house 3009 without parked closures and chain guesses: 0.087 m,
     its clean ATE, instead of > 3×; house 2009 without rival minima 0.215 m instead of
-    > 1 m), which would hide what the older mechanism does."""
+    > 1 m), which would hide what the older mechanism does. ``submap=False``: without the
+    eighteenth session's submap verification and parked-closure chain test
+    (``ACTUATION_SUBMAP_SETTING``, ``ACTUATION_PARKED_SETTING``), for the same reason: the
+    submap's extra closures repair houses 5006 and 4006 by themselves (5006 without partial
+    closures 0.115 m instead of > 0.4 m; 4006's 30 % run within 1.2× without the second
+    chance)."""
     pytest.importorskip("semreg.sim")
     from evaluation.experiments.localization_ate import (
         _with_mode,
@@ -263,6 +271,8 @@ def _recorded(house: int, chain_info: bool = True) -> tuple[Recording, Localizer
     assert config.graph.info_from_chain  # the experiment's setting
     if not chain_info:
         config = with_overrides(config, ["graph.info_from_chain=false"])
+    if not submap:
+        config = with_overrides(config, ["loop.submap=0", "graph.parked_chain_chi2=null"])
     return record_episode("actuation_only", house, 500, 128), config
 
 
@@ -299,9 +309,11 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     the odometry chain find them again; the gate turns them away against the bent estimate,
     they wait in the parked pool, and the batch check prefers them to the false one."""
     rec, current = _recorded(3009, chain_info=False)
-    # without the partial closures, which changed the estimate the false closure meets
+    # without the partial closures and the submap verification, whose extra closures
+    # changed the estimate the false closure meets
     d = current.model_dump()
-    d["loop"] = {**d["loop"], "partial_min_points": 0, "partial_ratio": 0.0}
+    d["loop"] = {**d["loop"], "partial_min_points": 0, "partial_ratio": 0.0, "submap": 0}
+    d["graph"] = {**d["graph"], "parked_chain_chi2": None}
     base = LocalizerConfig(**d)
     steps = _odometry(base, rec)
     gt = rec.poses
@@ -383,7 +395,7 @@ def test_partial_closures_recover_the_heading_of_a_turn_facing_one_wall() -> Non
     ones (the along-wall translation widened), and the graph takes the heading back."""
     from evaluation.experiments.localization_ate import ACTUATION_LOOP_SETTING
 
-    rec, base = _recorded(5006)
+    rec, base = _recorded(5006, submap=False)
     gt = rec.poses
     assert base.loop.partial_ratio == ACTUATION_LOOP_SETTING["partial_ratio"] > 0
     d = base.model_dump()
@@ -452,7 +464,7 @@ def test_true_closures_an_early_batch_check_rejects_get_a_second_chance() -> Non
     ``repark_removed`` (the experiment's setting) the final check re-admits them."""
     from evaluation.experiments.localization_ate import _false_closure
 
-    rec, config = _recorded(4006, chain_info=False)
+    rec, config = _recorded(4006, chain_info=False, submap=False)
     assert config.graph.repark_removed
     off = LocalizerConfig(
         **{**config.model_dump(), "graph": {**config.graph.model_dump(), "repark_removed": False}}
@@ -489,6 +501,91 @@ def test_true_closures_an_early_batch_check_rejects_get_a_second_chance() -> Non
     assert kept_on == kept_off == 0  # no false closure is kept either way: the loss is true ones
     assert with_off > 1.2 * ate_clean["off"], (with_off, ate_clean)
     assert with_on <= 1.2 * ate_clean["on"], (with_on, ate_clean)
+
+
+@pytest.mark.slow
+def test_submap_verification_closes_the_loop_a_turn_facing_one_wall_leaves_open() -> None:
+    """House 3001 (``actuation_only``): the robot turns in place facing one wall over steps
+    36–48, every registration is partial, and the bare commands move the estimate about
+    0.5 m along the wall; every later pose inherits it. The first 36 steps' keyframes each
+    see one or two walls, and registered alone against the revisit (steps 168–177) they
+    reach a fitness of 0.3–0.5, under the 0.6 a closure needs, so without the submap no
+    closure ties the revisit to the start. Merged with their ±3 neighbours they do."""
+    from evaluation.experiments.localization_ate import with_overrides
+
+    rec, config = _recorded(3001)
+    assert config.loop.submap == 3
+    off = with_overrides(config, ["loop.submap=0"])
+    steps = _odometry(config, rec)
+    gt = rec.poses
+    on_loc, off_loc = _replay(config, rec, steps), _replay(off, rec, steps)
+    on, without = ate(on_loc.trajectory(), gt).rmse, ate(off_loc.trajectory(), gt).rmse
+    assert without > 0.4 and on < 0.15, (on, without)
+
+    def start_to_revisit(loc: Localizer) -> list[LoopClosureRecord]:
+        assert loc.graph is not None
+        return [c for c in loc.graph.loop_closures if c.active and c.i < 36 and c.j >= 100]
+
+    assert not start_to_revisit(off_loc)
+    ties = start_to_revisit(on_loc)
+    assert ties
+    for c in ties:  # each within its covariance of the truth
+        e = se2_between(c.measured, se2_between(gt[c.i], gt[c.j]))
+        e[2] = float(wrap_angle(e[2]))
+        assert e @ np.linalg.solve(c.covariance, e) < 16.27, (c.i, c.j, e)
+
+
+@pytest.mark.slow
+def test_parked_false_closures_far_from_the_chain_cannot_outvote_a_true_one() -> None:
+    """House 8000 (``actuation_only``, the experiment's 10 % draw): two injected false
+    closures, 1 → 22 and 11 → 33, are parked by the χ² gate, confirm each other through a
+    short cycle and, being two, outvote the true closure 2 → 36 at a batch check; its
+    removal is final and the run ends at the graph's ATE without that closure, over 1.2×
+    the clean one. With ``parked_chain_chi2`` (the experiment's setting) a parked closure
+    far from the odometry chain takes no part in the check."""
+    from evaluation.experiments.localization_ate import _false_closure, with_overrides
+
+    rec, config = _recorded(8000)
+    assert config.graph.parked_chain_chi2 is not None
+    off = with_overrides(config, ["graph.parked_chain_chi2=null"])
+    steps = _odometry(config, rec)
+    gt = rec.poses
+    gap = config.loop.min_gap
+    lc_cov = np.diag([config.loop.sigma_xy**2, config.loop.sigma_xy**2, config.loop.sigma_theta**2])
+    out = {}
+    for name, c in (("on", config), ("off", off)):
+        clean = _replay(c, rec, steps)
+        assert clean.graph is not None
+        n_true = sum(r.active for r in clean.graph.loop_closures)
+        rng = np.random.default_rng([8, 0, 99])  # run_episode's draw for seed 8, episode 0
+        n_false = max(1, round(0.1 / 0.9 * n_true))
+        at = set(rng.choice(np.arange(gap, len(gt)), min(n_false, len(gt) - gap), False).tolist())
+        ids: list[int] = []
+
+        def inject(
+            k: int,
+            loc: Localizer,
+            rng: np.random.Generator = rng,
+            at: set[int] = at,
+            ids: list[int] = ids,
+        ) -> None:
+            if k in at:
+                assert loc.graph is not None
+                j, z = _false_closure(rng, loc.graph.estimate(), gt, k, gap)
+                dec, _ = loc.add_loop_closure(j, k, z, lc_cov)
+                if dec.closure_id is not None:
+                    ids.append(dec.closure_id)
+
+        loc = _replay(c, rec, steps, inject)
+        assert loc.graph is not None
+        active = {(r.i, r.j) for r in loc.graph.loop_closures if r.active}
+        kept = sum(loc.graph.loop_closures[i].active for i in ids)
+        out[name] = (ate(clean.trajectory(), gt).rmse, ate(loc.trajectory(), gt).rmse, active, kept)
+    clean_on, with_on, active_on, kept_on = out["on"]
+    clean_off, with_off, active_off, _ = out["off"]
+    assert (2, 36) in active_on and (2, 36) not in active_off
+    assert with_off > 1.2 * clean_off, (with_off, clean_off)
+    assert kept_on == 0 and with_on <= 1.2 * clean_on, (with_on, clean_on)
 
 
 def test_the_experiment_starts_the_calibration_from_a_calibration_run(
