@@ -271,7 +271,11 @@ class NoiseConfig(_Section):
 
 class GraphConfig(_Section):
     """iSAM2 and loop-closure gating (see :class:`localization.graph.PoseGraph`; ``max_parked``
-    0 turns the parked pool off)."""
+    0 turns the parked pool off). ``step_heading_scale``: each odometry step's heading
+    variance, and its covariances with x and y, × this factor as the step enters the graph
+    (``S Σ S``, ``S = diag(1, 1, √f)``; the odometry itself is unchanged): under
+    ``actuation_only`` the planar steps' heading σ is about ten times their measured error,
+    and a false closure within that claimed drift passes every check (docs/localization.md)."""
 
     prior_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
     relinearize_threshold: float = 0.01
@@ -292,6 +296,7 @@ class GraphConfig(_Section):
     condense_batch: bool = False
     info_from_chain: bool = False
     parked_chain_chi2: float | None = None
+    step_heading_scale: float = Field(default=1.0, gt=0, allow_inf_nan=False)
     report_covariance: bool = True
 
 
@@ -461,6 +466,7 @@ def make_graph(config: LocalizerConfig, initial_pose: ArrayLike) -> PoseGraph:
     """iSAM2 pose graph from the config."""
     g = config.graph.model_dump()
     g.pop("report_covariance")
+    g.pop("step_heading_scale")  # the Localizer's: it scales the steps it adds
     return PoseGraph(initial_pose, **g)
 
 
@@ -678,6 +684,13 @@ class Localizer:
         j = se2_rotation_jacobian(self._graph.latest())
         return j @ cov @ j.T
 
+    def _heading_scaled(self, cov: FloatArray) -> FloatArray:
+        f = self.config.graph.step_heading_scale
+        if f == 1.0:
+            return cov
+        s = np.array([1.0, 1.0, math.sqrt(f)])
+        return np.asarray(cov * np.outer(s, s), dtype=np.float64)
+
     def _step_graph(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
         assert self._graph is not None and self._keyframes is not None
         if first:
@@ -696,8 +709,8 @@ class Localizer:
         # closures the graph is the odometry
         seq = None
         if anchors and od.sequential_covariance is not None:
-            seq = (od.delta, od.sequential_covariance)
-        self._graph.add_odometry(od.delta, od.covariance, anchors, seq)
+            seq = (od.delta, self._heading_scaled(od.sequential_covariance))
+        self._graph.add_odometry(od.delta, self._heading_scaled(od.covariance), anchors, seq)
         self._keyframes.add(k, od.points, od.health.normal_spread, od.scan)
         events: list[LoopClosureEvent] = []
         correction: PoseCorrection | None = None

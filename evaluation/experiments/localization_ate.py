@@ -622,6 +622,14 @@ ACTUATION_SUBMAP_SETTING: dict[str, int] = {"submap": 3}
 #: the clean graph; 1.00x with the test).
 ACTUATION_PARKED_SETTING: dict[str, float] = {"parked_chain_chi2": 16.266}
 
+#: ``actuation_only`` steps' heading variance in the graph (``GraphConfig.step_heading_scale``):
+#: × 0.25 (σ halved). The planar steps' heading σ is about ten times their error there (house
+#: 13, steps 5–76: 0.0166 rad rms against 0.0016), so a false closure 0.18 rad off within the
+#: claimed drift passed the gate, PCM and GNC (30 % run 4.67x; 1.00x with the scale). All 200
+#: episodes with the submap and the chain test: mean 0.080 -> 0.076 m, every 10 % run within
+#: 1.015x (1.191 before); 0.1 lost elsewhere (eighteenth session, docs/results).
+ACTUATION_HEADING_SETTING: dict[str, float] = {"step_heading_scale": 0.25}
+
 
 #: ``seed_noisy`` planar map: the persistent map (``PlanarParams.map_radius``) instead of the
 #: last 20 keyframes, so the odometry re-registers against a room's first map when it comes
@@ -716,8 +724,9 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
     and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`,
-    closures verified against a submap (:data:`ACTUATION_SUBMAP_SETTING`) and the chain test
-    of parked closures (:data:`ACTUATION_PARKED_SETTING`).
+    closures verified against a submap (:data:`ACTUATION_SUBMAP_SETTING`), the chain test
+    of parked closures (:data:`ACTUATION_PARKED_SETTING`) and the steps' heading variance
+    × 0.25 in the graph (:data:`ACTUATION_HEADING_SETTING`).
     ``actuation_only`` uses :data:`PLANAR_DRIFT_SCALE`, ``seed_noisy``
     :data:`SEED_NOISY_DRIFT_SCALE`; both take the graph's default second chance for closures
     GNC removes (``GraphConfig.repark_removed``: with 30 % false closures house 4006 lost
@@ -727,7 +736,12 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
             icp={"backend": "planar"},
             planar=PLANAR_SETTING,
             calibration={"enabled": False},
-            graph={"drift_scale": PLANAR_DRIFT_SCALE, **GRAPH_SETTING, **ACTUATION_PARKED_SETTING},
+            graph={
+                "drift_scale": PLANAR_DRIFT_SCALE,
+                **GRAPH_SETTING,
+                **ACTUATION_PARKED_SETTING,
+                **ACTUATION_HEADING_SETTING,
+            },
             loop={**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING},
             noise={
                 "prior_xy": 0.05,

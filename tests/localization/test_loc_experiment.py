@@ -245,7 +245,7 @@ def test_before_settings_switch_the_new_checks_off() -> None:
 
 
 def _recorded(
-    house: int, chain_info: bool = True, submap: bool = True
+    house: int, chain_info: bool = True, eighteenth: bool = True
 ) -> tuple[Recording, LocalizerConfig]:
     """The recorded ``actuation_only`` episode of ``house`` (500 steps, 128² depth) and the
     experiment's configuration of it in ``pose_graph`` mode. ``chain_info=False``: with the
@@ -253,12 +253,13 @@ def _recorded(
     mechanisms measured before it were chosen under that test, and the chain test repairs
     some of them by itself (house 3009 without parked closures and chain guesses: 0.087 m,
     its clean ATE, instead of > 3×; house 2009 without rival minima 0.215 m instead of
-    > 1 m), which would hide what the older mechanism does. ``submap=False``: without the
-    eighteenth session's submap verification and parked-closure chain test
-    (``ACTUATION_SUBMAP_SETTING``, ``ACTUATION_PARKED_SETTING``), for the same reason: the
-    submap's extra closures repair houses 5006 and 4006 by themselves (5006 without partial
-    closures 0.115 m instead of > 0.4 m; 4006's 30 % run within 1.2× without the second
-    chance)."""
+    > 1 m), which would hide what the older mechanism does. ``eighteenth=False``: without
+    the eighteenth session's submap verification, parked-closure chain test and steps'
+    heading scale (``ACTUATION_SUBMAP_SETTING``, ``ACTUATION_PARKED_SETTING``,
+    ``ACTUATION_HEADING_SETTING``), for the same reason: they change the episodes these
+    mechanisms were measured on (5006 without partial closures 0.115 m instead of > 0.4 m
+    with the submap; 4006's 30 % run within 1.2× without the second chance; under the
+    heading scale the 3009 and 2009 runs no longer go the way their tests describe)."""
     pytest.importorskip("semreg.sim")
     from evaluation.experiments.localization_ate import (
         _with_mode,
@@ -271,8 +272,11 @@ def _recorded(
     assert config.graph.info_from_chain  # the experiment's setting
     if not chain_info:
         config = with_overrides(config, ["graph.info_from_chain=false"])
-    if not submap:
-        config = with_overrides(config, ["loop.submap=0", "graph.parked_chain_chi2=null"])
+    if not eighteenth:
+        config = with_overrides(
+            config,
+            ["loop.submap=0", "graph.parked_chain_chi2=null", "graph.step_heading_scale=1.0"],
+        )
     return record_episode("actuation_only", house, 500, 128), config
 
 
@@ -308,12 +312,10 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     true closures of the revisit are no longer found from it. Candidates and guesses from
     the odometry chain find them again; the gate turns them away against the bent estimate,
     they wait in the parked pool, and the batch check prefers them to the false one."""
-    rec, current = _recorded(3009, chain_info=False)
-    # without the partial closures and the submap verification, whose extra closures
-    # changed the estimate the false closure meets
+    rec, current = _recorded(3009, chain_info=False, eighteenth=False)
+    # without the partial closures, which changed the estimate the false closure meets
     d = current.model_dump()
-    d["loop"] = {**d["loop"], "partial_min_points": 0, "partial_ratio": 0.0, "submap": 0}
-    d["graph"] = {**d["graph"], "parked_chain_chi2": None}
+    d["loop"] = {**d["loop"], "partial_min_points": 0, "partial_ratio": 0.0}
     base = LocalizerConfig(**d)
     steps = _odometry(base, rec)
     gt = rec.poses
@@ -363,7 +365,7 @@ def test_an_ambiguous_turn_stays_uncertain_until_a_closure_resolves_it() -> None
     basin is 0.35 rad wrong. The alignment from the prior finds the true one as a rival,
     the step's covariance covers it, and the revisit's closures then correct the heading
     instead of being gated out. The estimate of every step is the same with and without."""
-    rec, base = _recorded(2009, chain_info=False)
+    rec, base = _recorded(2009, chain_info=False, eighteenth=False)
     gt = rec.poses
     assert base.planar.prior_start and base.planar.ambiguity_ratio > 0
     d = base.model_dump()
@@ -395,7 +397,7 @@ def test_partial_closures_recover_the_heading_of_a_turn_facing_one_wall() -> Non
     ones (the along-wall translation widened), and the graph takes the heading back."""
     from evaluation.experiments.localization_ate import ACTUATION_LOOP_SETTING
 
-    rec, base = _recorded(5006, submap=False)
+    rec, base = _recorded(5006, eighteenth=False)
     gt = rec.poses
     assert base.loop.partial_ratio == ACTUATION_LOOP_SETTING["partial_ratio"] > 0
     d = base.model_dump()
@@ -464,7 +466,7 @@ def test_true_closures_an_early_batch_check_rejects_get_a_second_chance() -> Non
     ``repark_removed`` (the experiment's setting) the final check re-admits them."""
     from evaluation.experiments.localization_ate import _false_closure
 
-    rec, config = _recorded(4006, chain_info=False, submap=False)
+    rec, config = _recorded(4006, chain_info=False, eighteenth=False)
     assert config.graph.repark_removed
     off = LocalizerConfig(
         **{**config.model_dump(), "graph": {**config.graph.model_dump(), "repark_removed": False}}
@@ -586,6 +588,47 @@ def test_parked_false_closures_far_from_the_chain_cannot_outvote_a_true_one() ->
     assert (2, 36) in active_on and (2, 36) not in active_off
     assert with_off > 1.2 * clean_off, (with_off, clean_off)
     assert kept_on == 0 and with_on <= 1.2 * clean_on, (with_on, clean_on)
+
+
+@pytest.mark.slow
+def test_a_false_closure_within_the_claimed_heading_drift_needs_realistic_step_headings() -> None:
+    """House 13 (``actuation_only``): the experiment's 30 % draw injects 5 → 76, 0.40 m /
+    0.18 rad off, before any true closure spans steps 5–76. The planar steps there claim
+    0.14 rad of heading drift where the chain has 0.010 rad (their heading σ is ten times
+    their error), so the gate accepts it, no true closure contradicts it, and it turns the
+    rest of the run. With the steps' heading variance × 0.25 in the graph
+    (``step_heading_scale``, the experiment's setting) it still passes the gate on arrival,
+    but a later batch check removes it and the run ends at its clean ATE."""
+    from evaluation.experiments.localization_ate import with_overrides
+
+    rec, config = _recorded(13)
+    assert config.graph.step_heading_scale < 1
+    off = with_overrides(config, ["graph.step_heading_scale=1.0"])
+    steps = _odometry(config, rec)
+    gt = rec.poses
+    # the draw of run_episode (seed 0, episode 13, 30 %), injected at its step
+    z_false = np.array([0.7296111788379487, -0.48100621472634447, -0.044259771062520215])
+    err = se2_between(se2_between(gt[5], gt[76]), z_false)
+    assert np.hypot(err[0], err[1]) > 0.4 and abs(err[2]) > 0.15
+    cov = np.diag([config.loop.sigma_xy**2, config.loop.sigma_xy**2, config.loop.sigma_theta**2])
+    out = {}
+    for name, c in (("on", config), ("off", off)):
+        ids: list[int | None] = []
+
+        def add_false(k: int, loc: Localizer, ids: list[int | None] = ids) -> None:
+            if k == 76:
+                dec, _ = loc.add_loop_closure(5, 76, z_false, cov)
+                ids.append(dec.closure_id if dec.accepted else None)
+
+        clean = ate(_replay(c, rec, steps).trajectory(), gt).rmse
+        loc = _replay(c, rec, steps, add_false)
+        assert loc.graph is not None
+        kept = ids[0] is not None and loc.graph.loop_closures[ids[0]].active
+        out[name] = (clean, ate(loc.trajectory(), gt).rmse, ids[0] is not None, kept)
+    clean_off, with_off, accepted_off, kept_off = out["off"]
+    assert accepted_off and kept_off and with_off > 2 * clean_off, out["off"]
+    clean_on, with_on, _, kept_on = out["on"]
+    assert not kept_on and with_on <= 1.2 * clean_on, out["on"]
 
 
 def test_the_experiment_starts_the_calibration_from_a_calibration_run(

@@ -189,3 +189,37 @@ def test_localizer_gnc_uses_the_configured_threshold(
         seen.clear()
         loc.verify_loop_closures()
         assert seen == [chi2]
+
+
+def test_step_heading_scale_scales_the_steps_heading_variance_in_the_graph(
+    box_episode: Episode,
+) -> None:
+    """``graph={"step_heading_scale": f}``: the graph's step factors carry ``S Σ S`` with
+    ``S = diag(1, 1, √f)`` (heading variance × f, its covariances with x, y × √f); the
+    odometry, and so the graph's poses without closures, are unchanged. Bad values raise
+    when the config is built."""
+    from localization.pipeline import make_odometry
+
+    ep = box_episode
+    n = 12
+    base = LocalizerConfig(mode="pose_graph", loop={"enabled": False})
+    scaled = LocalizerConfig(
+        mode="pose_graph", loop={"enabled": False}, graph={"step_heading_scale": 0.25}
+    )
+    odo = make_odometry(base, ep.camera)
+    steps = [odo.step(ep.depths[k], ep.odometry[k - 1] if k else np.zeros(3)) for k in range(n)]
+    locs = [Localizer(c, ep.camera, ep.poses[0]) for c in (base, scaled)]
+    for k, st in enumerate(steps):
+        u = ep.odometry[k - 1] if k else np.zeros(3)
+        for loc in locs:
+            loc.step_odometry(st, u)
+    g0, g1 = (loc.graph for loc in locs)
+    assert g0 is not None and g1 is not None
+    c0, c1 = g0._step_covs.view(), g1._step_covs.view()
+    s = np.array([1.0, 1.0, 0.5])
+    np.testing.assert_allclose(c1, c0 * np.outer(s, s), rtol=1e-12)
+    assert np.all(c1[:, 2, 2] < c0[:, 2, 2])
+    np.testing.assert_allclose(locs[1].trajectory(), locs[0].trajectory(), atol=1e-9)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(LocalizationConfigError):
+            LocalizerConfig(graph={"step_heading_scale": bad})
