@@ -261,6 +261,8 @@ class PoseGraph:
             parked closure does. Two false closures can confirm each other through a short
             cycle and, being two, outvote a true closure that passed the gate; the consistency
             check's removal of that one is final (measured, docs/results/localization.md).
+            Like the pool's short-cycle rule it acts in the consistency step, so it does
+            nothing when ``pcm_chi2`` is None.
         info_from_chain: the information test (``min_drift_ratio``) measures the drift of
             the odometry chain alone between the closure's poses (the step covariances ×
             ``drift_scale``, :func:`~localization.consistency.chain_relative_covariance`)

@@ -273,9 +273,10 @@ class GraphConfig(_Section):
     """iSAM2 and loop-closure gating (see :class:`localization.graph.PoseGraph`; ``max_parked``
     0 turns the parked pool off). ``step_heading_scale``: each odometry step's heading
     variance, and its covariances with x and y, × this factor as the step enters the graph
-    (``S Σ S``, ``S = diag(1, 1, √f)``; the odometry itself is unchanged): under
-    ``actuation_only`` the planar steps' heading σ is about ten times their measured error,
-    and a false closure within that claimed drift passes every check (docs/localization.md)."""
+    (``S Σ S``, ``S = diag(1, 1, √f)``; the odometry itself is unchanged, and anchor factors
+    keep their own covariance): in an ``actuation_only`` house the planar steps' heading σ
+    was ten times their measured error, and a false closure within that claimed drift
+    passed every check (docs/localization.md)."""
 
     prior_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
     relinearize_threshold: float = 0.01
@@ -639,7 +640,7 @@ class Localizer:
             self._poses.append(pose)
             return StepResult(self._step, pose, self._filter.covariance, SOURCE_PRIOR, fallback)
         if self._graph is not None:
-            k = self._graph.add_odometry(u, cov)
+            k = self._graph.add_odometry(u, self._heading_scaled(cov))
             return StepResult(k, self._graph.latest(), self._graph_cov(k), SOURCE_PRIOR, fallback)
         pose = self._accumulate(u, cov)
         return StepResult(self._step, pose, self._cov.copy(), SOURCE_PRIOR, fallback)

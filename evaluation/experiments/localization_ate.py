@@ -627,7 +627,8 @@ ACTUATION_PARKED_SETTING: dict[str, float] = {"parked_chain_chi2": 16.266}
 #: 13, steps 5–76: 0.0166 rad rms against 0.0016), so a false closure 0.18 rad off within the
 #: claimed drift passed the gate, PCM and GNC (30 % run 4.67x; 1.00x with the scale). All 200
 #: episodes with the submap and the chain test: mean 0.080 -> 0.076 m, every 10 % run within
-#: 1.015x (1.191 before); 0.1 lost elsewhere (eighteenth session, docs/results).
+#: 1.015x (1.191 before); 0.1 doubled house 8000's clean graph (eighteenth session,
+#: docs/results).
 ACTUATION_HEADING_SETTING: dict[str, float] = {"step_heading_scale": 0.25}
 
 

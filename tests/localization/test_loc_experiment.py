@@ -627,8 +627,8 @@ def test_a_false_closure_within_the_claimed_heading_drift_needs_realistic_step_h
         out[name] = (clean, ate(loc.trajectory(), gt).rmse, ids[0] is not None, kept)
     clean_off, with_off, accepted_off, kept_off = out["off"]
     assert accepted_off and kept_off and with_off > 2 * clean_off, out["off"]
-    clean_on, with_on, _, kept_on = out["on"]
-    assert not kept_on and with_on <= 1.2 * clean_on, out["on"]
+    clean_on, with_on, accepted_on, kept_on = out["on"]
+    assert accepted_on and not kept_on and with_on <= 1.2 * clean_on, out["on"]
 
 
 def test_the_experiment_starts_the_calibration_from_a_calibration_run(

@@ -213,13 +213,17 @@ def test_step_heading_scale_scales_the_steps_heading_variance_in_the_graph(
         u = ep.odometry[k - 1] if k else np.zeros(3)
         for loc in locs:
             loc.step_odometry(st, u)
+    for loc in locs:  # a step without depth takes the reported motion's prior: scaled too
+        loc.step(None, ep.odometry[n - 1])
     g0, g1 = (loc.graph for loc in locs)
     assert g0 is not None and g1 is not None
     c0, c1 = g0._step_covs.view(), g1._step_covs.view()
+    assert len(c0) == n
     s = np.array([1.0, 1.0, 0.5])
     np.testing.assert_allclose(c1, c0 * np.outer(s, s), rtol=1e-12)
     assert np.all(c1[:, 2, 2] < c0[:, 2, 2])
     np.testing.assert_allclose(locs[1].trajectory(), locs[0].trajectory(), atol=1e-9)
+    assert locs[0].graph is not None and locs[0].graph.n_poses == n + 1
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(LocalizationConfigError):
             LocalizerConfig(graph={"step_heading_scale": bad})
