@@ -117,6 +117,54 @@ def chain_relative_covariance(
     return np.asarray(0.5 * (out + out.T), dtype=np.float64)
 
 
+def _closure_inputs(
+    closures_i: ArrayLike,
+    closures_j: ArrayLike,
+    measured: ArrayLike,
+    covariances: ArrayLike,
+    chain: ArrayLike,
+    step_covariances: ArrayLike,
+    drift_scale: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Closures and chain as arrays ``(ii, jj, z, cz, p, q)``, checked: equal lengths, keys
+    on the chain, a positive ``drift_scale`` (:class:`LoopClosureError` otherwise)."""
+    ii = np.asarray(closures_i, dtype=np.int64).ravel()
+    jj = np.asarray(closures_j, dtype=np.int64).ravel()
+    z = np.asarray(measured, dtype=np.float64).reshape(-1, 3)
+    cz = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
+    if not (len(jj) == len(ii) and len(z) == len(ii) and len(cz) == len(ii)):
+        raise LoopClosureError("closure keys, measurements and covariances differ in length")
+    p, q = _chain_arrays(chain, step_covariances)
+    n = len(p)
+    if len(ii) and (min(ii.min(), jj.min()) < 0 or max(ii.max(), jj.max()) >= n):
+        raise LoopClosureError(f"closure keys outside the chain's 0..{n - 1}")
+    if not drift_scale > 0:
+        raise LoopClosureError(f"drift_scale must be positive, got {drift_scale}")
+    return ii, jj, z, cz, p, q
+
+
+def _world_prefix(p: FloatArray, q: FloatArray) -> FloatArray:
+    """Prefix sums (N, 3, 3) of the world-frame step covariances:
+    ``S[k] = Σ_{s=1..k} Ad_s Q_s Ad_sᵀ``, so the steps (lo, hi] sum to ``S[hi] - S[lo]``."""
+    ad = _adjoint(p[1:])
+    return np.concatenate(
+        [np.zeros((1, 3, 3)), np.cumsum(ad @ q @ np.swapaxes(ad, -1, -2), axis=0)]
+    )
+
+
+def _closures_about_j(p: FloatArray, jj: NDArray[np.int64], cz: FloatArray) -> FloatArray:
+    """(M, 3, 3) closure covariances carried to the world frame about their j poses."""
+    adz = _adjoint(p[jj])
+    return np.asarray(adz @ cz @ np.swapaxes(adz, -1, -2), dtype=np.float64)
+
+
+def _mahalanobis2(w: FloatArray, total: FloatArray) -> FloatArray:
+    """``wᵀ total⁻¹ w`` over the leading axes, ``total`` symmetrised and kept regular."""
+    total = 0.5 * (total + np.swapaxes(total, -1, -2)) + 1e-12 * np.eye(3)
+    d2 = np.einsum("...i,...i->...", w, np.linalg.solve(total, w[..., None])[..., 0])
+    return np.asarray(d2, dtype=np.float64)
+
+
 def pairwise_consistency(
     closures_i: ArrayLike,
     closures_j: ArrayLike,
@@ -142,24 +190,13 @@ def pairwise_consistency(
     A closure's distance to itself is 0. Raises :class:`LoopClosureError` on inconsistent
     shapes or keys.
     """
-    ii = np.asarray(closures_i, dtype=np.int64).ravel()
-    jj = np.asarray(closures_j, dtype=np.int64).ravel()
-    z = np.asarray(measured, dtype=np.float64).reshape(-1, 3)
-    cz = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
-    if not (len(jj) == len(ii) and len(z) == len(ii) and len(cz) == len(ii)):
-        raise LoopClosureError("closure keys, measurements and covariances differ in length")
-    p, q = _chain_arrays(chain, step_covariances)
-    m, n = len(ii), len(p)
-    if m and (min(ii.min(), jj.min()) < 0 or max(ii.max(), jj.max()) >= n):
-        raise LoopClosureError(f"closure keys outside the chain's 0..{n - 1}")
-    if not drift_scale > 0:
-        raise LoopClosureError(f"drift_scale must be positive, got {drift_scale}")
+    ii, jj, z, cz, p, q = _closure_inputs(
+        closures_i, closures_j, measured, covariances, chain, step_covariances, drift_scale
+    )
+    m = len(ii)
     if m == 0:
         return np.zeros((0, 0))
-    # prefix sums of world-frame step covariances: S[k] = Σ_{s=1..k} Ad_s Q_s Ad_sᵀ
-    ad = _adjoint(p[1:])
-    world = ad @ q @ np.swapaxes(ad, -1, -2)
-    prefix = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(world, axis=0)])
+    prefix = _world_prefix(p, q)
 
     def seg(lo: NDArray[np.int64], hi: NDArray[np.int64]) -> FloatArray:
         return prefix[np.maximum(hi, lo)] - prefix[lo]
@@ -173,18 +210,16 @@ def pairwise_consistency(
     lo_j, hi_j = np.minimum(j1, j2), np.maximum(j1, j2)
     both_lo, both_hi = np.maximum(lo_i, lo_j), np.minimum(hi_i, hi_j)
     odo = seg(lo_i, hi_i) + seg(lo_j, hi_j) - 2.0 * seg(both_lo, both_hi)
-    adz = _adjoint(p[jj])
-    zw = adz @ cz @ np.swapaxes(adz, -1, -2)  # (M, 3, 3) closures about their j poses
+    zw = _closures_about_j(p, jj, cz)
     total = drift_scale * odo + zw[a] + zw[b]
     # cycle error in i1's frame → world twist at P_i1
     rel_j = _compose(_inverse(p[j1]), p[j2])
     rel_i = _compose(_inverse(p[i2]), p[i1])
     cyc = _compose(_compose(_compose(z[a], rel_j), _inverse(z[b])), rel_i)
     w = (_adjoint(p[i1]) @ cyc[..., None])[..., 0]
-    total = 0.5 * (total + np.swapaxes(total, -1, -2)) + 1e-12 * np.eye(3)
-    d2 = np.einsum("...i,...i->...", w, np.linalg.solve(total, w[..., None])[..., 0])
+    d2 = _mahalanobis2(w, total)
     d2[a == b] = 0.0
-    return np.asarray(d2, dtype=np.float64)
+    return d2
 
 
 def chain_consistency(
@@ -204,34 +239,19 @@ def chain_consistency(
     the graph has accepted. Arguments as in :func:`pairwise_consistency`; raises
     :class:`LoopClosureError` on inconsistent shapes, keys outside the chain, equal keys
     or a drift_scale that is not positive."""
-    ii = np.asarray(closures_i, dtype=np.int64).ravel()
-    jj = np.asarray(closures_j, dtype=np.int64).ravel()
-    z = np.asarray(measured, dtype=np.float64).reshape(-1, 3)
-    cz = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
-    if not (len(jj) == len(ii) and len(z) == len(ii) and len(cz) == len(ii)):
-        raise LoopClosureError("closure keys, measurements and covariances differ in length")
-    p, q = _chain_arrays(chain, step_covariances)
-    m, n = len(ii), len(p)
-    if m and (min(ii.min(), jj.min()) < 0 or max(ii.max(), jj.max()) >= n):
-        raise LoopClosureError(f"closure keys outside the chain's 0..{n - 1}")
+    ii, jj, z, cz, p, q = _closure_inputs(
+        closures_i, closures_j, measured, covariances, chain, step_covariances, drift_scale
+    )
     if np.any(ii == jj):
         raise LoopClosureError("a closure needs two different keys")
-    if not drift_scale > 0:
-        raise LoopClosureError(f"drift_scale must be positive, got {drift_scale}")
-    if m == 0:
+    if len(ii) == 0:
         return np.zeros(0)
-    ad = _adjoint(p[1:])
-    prefix = np.concatenate(
-        [np.zeros((1, 3, 3)), np.cumsum(ad @ q @ np.swapaxes(ad, -1, -2), axis=0)]
-    )
+    prefix = _world_prefix(p, q)
     lo, hi = np.minimum(ii, jj), np.maximum(ii, jj)
-    adz = _adjoint(p[jj])
-    total = drift_scale * (prefix[hi] - prefix[lo]) + adz @ cz @ np.swapaxes(adz, -1, -2)
+    total = drift_scale * (prefix[hi] - prefix[lo]) + _closures_about_j(p, jj, cz)
     cyc = _compose(z, _inverse(_compose(_inverse(p[ii]), p[jj])))
     w = (_adjoint(p[ii]) @ cyc[..., None])[..., 0]
-    total = 0.5 * (total + np.swapaxes(total, -1, -2)) + 1e-12 * np.eye(3)
-    d2 = np.einsum("...i,...i->...", w, np.linalg.solve(total, w[..., None])[..., 0])
-    return np.asarray(d2, dtype=np.float64)
+    return _mahalanobis2(w, total)
 
 
 def max_consistent_set(consistent: ArrayLike, starts: int = 16) -> list[int]:

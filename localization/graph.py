@@ -714,14 +714,13 @@ class PoseGraph:
             short = (hi - lo)[:, None] + (hi - lo)[None] - 2 * common <= self.parked_cycle_steps
             np.fill_diagonal(short, False)
             is_parked = np.arange(len(pool)) >= len(active)
-            pooled = ~is_parked
-            if self.parked_chain_chi2 is not None:
+            pooled = np.ones(len(pool), dtype=bool)
+            if self.parked_chain_chi2 is not None and is_parked.any():
                 # a parked closure far from the odometry chain itself neither returns nor
                 # confirms another: two false ones can agree through a short cycle and outvote
                 # a true closure that passed the gate (docs/localization.md, house 8000)
-                pooled |= self._chain_d2(recs) <= self.parked_chain_chi2
-            else:
-                pooled |= is_parked
+                parked_recs = recs[len(active) :]
+                pooled[is_parked] = self._chain_d2(parked_recs) <= self.parked_chain_chi2
             confirm = (d2 <= self.parked_confirm_chi2) & short & pooled[None, :]
             use = ~is_parked | (pooled & confirm.any(axis=1))
             sel = np.flatnonzero(use)
