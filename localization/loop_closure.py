@@ -27,6 +27,7 @@ leave.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,7 +143,14 @@ class LoopClosureParams:
     adds a second tier of keyframes: those that fail ``min_points`` / ``min_normal_spread``
     (one wall direction, few points) but have at least this many points (at most
     ``min_points``) and a planar scan; they fill only the candidate slots the first tier
-    leaves (:func:`find_candidates`)."""
+    leaves (:func:`find_candidates`).
+
+    ``restart_below`` > 0: a registration from the guess that matches less than this
+    fraction of the scan is repeated from six starts around the guess (± ``restart_xy`` m
+    along each axis of its frame, ± ``restart_theta`` rad), and a start's fit replaces it
+    when it matches at least ``restart_margin`` more of the scan within ``max_rmse``; the
+    chosen fit then meets every other threshold, the correction bound from the guess
+    included (0 = off; see :meth:`KeyframeStore.verify`)."""
 
     min_gap: int = 20
     radius: float = 1.5
@@ -162,6 +170,10 @@ class LoopClosureParams:
     partial_ratio: float = 0.0
     partial_sigma: float = 5.0
     partial_min_points: int = 0
+    restart_below: float = 0.0
+    restart_xy: float = 0.3
+    restart_theta: float = 0.15
+    restart_margin: float = 0.1
 
     def __post_init__(self) -> None:
         if self.min_gap < 1 or self.check_every < 1 or self.max_candidates < 1:
@@ -191,6 +203,21 @@ class LoopClosureParams:
             raise LocalizationConfigError(
                 f"0 <= partial_ratio < 1 and a finite partial_sigma > 0 needed, got "
                 f"{self.partial_ratio}, {self.partial_sigma}"
+            )
+
+        restart_ok = (
+            0.0 <= self.restart_below <= 1.0
+            and 0.0 < self.restart_margin <= 1.0
+            and math.isfinite(self.restart_xy)
+            and math.isfinite(self.restart_theta)
+            and self.restart_xy > 0
+            and self.restart_theta > 0
+        )
+        if not restart_ok:
+            raise LocalizationConfigError(
+                "need 0 <= restart_below <= 1, 0 < restart_margin <= 1 and finite "
+                f"restart_xy, restart_theta > 0, got {self.restart_below}, "
+                f"{self.restart_margin}, {self.restart_xy}, {self.restart_theta}"
             )
 
     def covariance(self) -> FloatArray:
@@ -271,6 +298,14 @@ def find_candidates(
         extra = np.flatnonzero(near & ~ok & np.asarray(second, dtype=bool)[: last + 1])
         out += [int(k) for k in extra[np.argsort(rank[extra])][: params.max_candidates - len(out)]]
     return out
+
+
+def _restart_offsets(xy: float, theta: float) -> list[FloatArray]:
+    """The restarts' offsets (3,) in the guess's frame: ±xy along each axis, ±theta."""
+    return [
+        np.array(d, dtype=np.float64)
+        for d in ((xy, 0, 0), (-xy, 0, 0), (0, xy, 0), (0, -xy, 0), (0, 0, theta), (0, 0, -theta))
+    ]
 
 
 @dataclass(frozen=True)
@@ -354,6 +389,62 @@ class KeyframeStore:
             raise LoopClosureError(f"no keyframe cloud for key {key}")
         return self._clouds[key]
 
+    def _registration(
+        self, i: int, j: int, scans: bool, neighbours: dict[int, FloatArray] | None
+    ) -> Callable[[FloatArray], tuple[IcpResult, FloatArray | None]]:
+        """A function: start pose (3,) of j in i's frame -> (registration, information or
+        None), over a target (i's scan, its submap, or i's cloud) built once."""
+        if scans:
+            near = {m: q for m, q in (neighbours or {}).items() if m in self._scans and m != i}
+            if near:
+                keys = [i, *near]
+                target = merge_scans(
+                    [self._scans[m] for m in keys],
+                    [np.zeros(3), *near.values()],
+                    _SUBMAP_VOXEL,
+                )
+                tree = cKDTree(target.points)
+            else:
+                if i not in self._scan_trees:
+                    self._scan_trees[i] = cKDTree(self._scans[i].points)
+                target, tree = self._scans[i], self._scan_trees[i]
+            source = self._scans[j]
+
+            def by_scan(start: FloatArray) -> tuple[IcpResult, FloatArray | None]:
+                pose, info, frac, rmse = register_scans(source, target, start, target_tree=tree)
+                return IcpResult(pose, frac if info.any() else 0.0, rmse, 0, len(source)), info
+
+            return by_scan
+        ci, cj = self.cloud(i), self.cloud(j)
+        if i not in self._trees:
+            self._trees[i] = cKDTree(ci)
+        cloud_tree = self._trees[i]
+
+        def by_cloud(start: FloatArray) -> tuple[IcpResult, FloatArray | None]:
+            return icp_se2(cj, ci, start, target_tree=cloud_tree), None
+
+        return by_cloud
+
+    def _restart(
+        self,
+        register: Callable[[FloatArray], tuple[IcpResult, FloatArray | None]],
+        guess: FloatArray,
+        res: IcpResult,
+        information: FloatArray | None,
+    ) -> tuple[IcpResult, FloatArray | None]:
+        # A guess off by a few tenths of a radian can converge to a neighbouring minimum
+        # where part of the scan still matches (fitness 0.6-0.8 at rmse < 1 mm, 0.5 m from
+        # the truth), where a start on the other side of the truth reaches fitness 1
+        # (house 4006, docs/localization.md). The one that matches most of the scan wins;
+        # the guess's own result keeps ties, so a restart only ever replaces a poorer fit.
+        p = self.params
+        best, best_info = res, information
+        for d in _restart_offsets(p.restart_xy, p.restart_theta):
+            r2, i2 = register(se2_compose(guess, d))
+            if r2.fitness >= best.fitness + p.restart_margin and r2.rmse <= p.max_rmse:
+                best, best_info = r2, i2
+        return best, best_info
+
     def has_scan(self, key: int) -> bool:
         """Whether ``key`` has a planar scan (verification is point-to-line then)."""
         return key in self._scans
@@ -369,7 +460,9 @@ class KeyframeStore:
 
         ``neighbours``: other keys with scans and their estimated poses (3,) in i's frame;
         when given (and i, j have scans) j's scan is registered onto i's scan merged with
-        theirs — a submap whose wider view constrains the heading better than one frame."""
+        theirs — a submap whose wider view constrains the heading better than one frame.
+        With ``restart_below`` a poor fit is retried from starts around the guess
+        (:class:`LoopClosureParams`), at up to seven registrations per call."""
         p = self.params
         ci, cj = self.cloud(i), self.cloud(j)
         g = as_pose(guess, "guess").reshape(3)
@@ -378,28 +471,10 @@ class KeyframeStore:
         # below min_points only a scan registration says which direction is open
         if min(len(ci), len(cj)) < (least if scans else p.min_points):
             return Verification(i, j, g, False, "too few keyframe points", None)
-        if scans:
-            near = {m: q for m, q in (neighbours or {}).items() if m in self._scans and m != i}
-            if near:
-                keys = [i, *near]
-                target = merge_scans(
-                    [self._scans[m] for m in keys],
-                    [np.zeros(3), *near.values()],
-                    _SUBMAP_VOXEL,
-                )
-                tree = cKDTree(target.points)
-            else:
-                if i not in self._scan_trees:
-                    self._scan_trees[i] = cKDTree(self._scans[i].points)
-                target, tree = self._scans[i], self._scan_trees[i]
-            pose, info, frac, rmse = register_scans(self._scans[j], target, g, target_tree=tree)
-            res = IcpResult(pose, frac if info.any() else 0.0, rmse, 0, len(self._scans[j]))
-            information: FloatArray | None = info
-        else:
-            information = None
-            if i not in self._trees:
-                self._trees[i] = cKDTree(ci)
-            res = icp_se2(cj, ci, g, target_tree=self._trees[i])
+        register = self._registration(i, j, scans, neighbours)
+        res, information = register(g)
+        if p.restart_below > 0 and res.fitness < p.restart_below:
+            res, information = self._restart(register, g, res, information)
         corr = se2_between(g, res.pose)
         if res.fitness < p.min_fitness:
             return Verification(

@@ -328,6 +328,10 @@ class LoopConfig(_Section):
     partial_ratio: float = LoopClosureParams.partial_ratio
     partial_sigma: float = LoopClosureParams.partial_sigma
     partial_min_points: int = LoopClosureParams.partial_min_points
+    restart_below: float = LoopClosureParams.restart_below
+    restart_xy: float = LoopClosureParams.restart_xy
+    restart_theta: float = LoopClosureParams.restart_theta
+    restart_margin: float = LoopClosureParams.restart_margin
     gnc: bool = True
     chain_guess: bool = True
     # χ²(3) at 95 %, not the graph's 99 %: the closure covariance (sigma_xy, sigma_theta) is
@@ -640,7 +644,7 @@ class Localizer:
             self._poses.append(pose)
             return StepResult(self._step, pose, self._filter.covariance, SOURCE_PRIOR, fallback)
         if self._graph is not None:
-            k = self._graph.add_odometry(u, self._heading_scaled(cov))
+            k = self._graph.add_odometry(u, self._heading_scaled(cov, SOURCE_PRIOR))
             return StepResult(k, self._graph.latest(), self._graph_cov(k), SOURCE_PRIOR, fallback)
         pose = self._accumulate(u, cov)
         return StepResult(self._step, pose, self._cov.copy(), SOURCE_PRIOR, fallback)
@@ -685,9 +689,12 @@ class Localizer:
         j = se2_rotation_jacobian(self._graph.latest())
         return j @ cov @ j.T
 
-    def _heading_scaled(self, cov: FloatArray) -> FloatArray:
+    def _heading_scaled(self, cov: FloatArray, source: str) -> FloatArray:
         f = self.config.graph.step_heading_scale
-        if f == 1.0:
+        # the reported motion's heading σ is not too wide: its errors run at 1.5 σ rms, a
+        # slip at 3 σ (docs/localization.md, house 4017), where scan-matched steps run at
+        # 0.26-0.40 σ
+        if f == 1.0 or source == SOURCE_PRIOR:
             return cov
         s = np.array([1.0, 1.0, math.sqrt(f)])
         return np.asarray(cov * np.outer(s, s), dtype=np.float64)
@@ -710,8 +717,10 @@ class Localizer:
         # closures the graph is the odometry
         seq = None
         if anchors and od.sequential_covariance is not None:
-            seq = (od.delta, self._heading_scaled(od.sequential_covariance))
-        self._graph.add_odometry(od.delta, self._heading_scaled(od.covariance), anchors, seq)
+            seq = (od.delta, self._heading_scaled(od.sequential_covariance, od.source))
+        self._graph.add_odometry(
+            od.delta, self._heading_scaled(od.covariance, od.source), anchors, seq
+        )
         self._keyframes.add(k, od.points, od.health.normal_spread, od.scan)
         events: list[LoopClosureEvent] = []
         correction: PoseCorrection | None = None

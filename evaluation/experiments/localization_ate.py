@@ -631,6 +631,16 @@ ACTUATION_PARKED_SETTING: dict[str, float] = {"parked_chain_chi2": 16.266}
 #: docs/results).
 ACTUATION_HEADING_SETTING: dict[str, float] = {"step_heading_scale": 0.25}
 
+#: ``actuation_only`` restarted closure registration (``LoopConfig.restart_below``): a
+#: verification matching less than 95 % of the scan is registered again from six starts
+#: around the guess, and a fit matching clearly more of it wins. In house 4006 the guesses
+#: of 10-13 -> 201-213 were 0.2-0.3 rad off, their registrations stopped in a neighbouring
+#: minimum 0.53 m from the truth at fitness 0.62-0.78 (rmse < 3 mm, accepted with σ 8 cm)
+#: where the truth matches the whole scan, and in the 30 % run GNC kept them over the true
+#: closures (2.61x the clean graph; 1.00x with the restart). All 200 episodes, graph-only:
+#: mean 0.076 -> 0.066 m (nineteenth session, docs/results/localization.md).
+ACTUATION_RESTART_SETTING: dict[str, float] = {"restart_below": 0.95}
+
 
 #: ``seed_noisy`` planar map: the persistent map (``PlanarParams.map_radius``) instead of the
 #: last 20 keyframes, so the odometry re-registers against a room's first map when it comes
@@ -726,8 +736,9 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
     and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`,
     closures verified against a submap (:data:`ACTUATION_SUBMAP_SETTING`), the chain test
-    of parked closures (:data:`ACTUATION_PARKED_SETTING`) and the steps' heading variance
-    × 0.25 in the graph (:data:`ACTUATION_HEADING_SETTING`).
+    of parked closures (:data:`ACTUATION_PARKED_SETTING`), the steps' heading variance
+    × 0.25 in the graph (:data:`ACTUATION_HEADING_SETTING`) and restarted closure
+    registration (:data:`ACTUATION_RESTART_SETTING`).
     ``actuation_only`` uses :data:`PLANAR_DRIFT_SCALE`, ``seed_noisy``
     :data:`SEED_NOISY_DRIFT_SCALE`; both take the graph's default second chance for closures
     GNC removes (``GraphConfig.repark_removed``: with 30 % false closures house 4006 lost
@@ -743,7 +754,11 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
                 **ACTUATION_PARKED_SETTING,
                 **ACTUATION_HEADING_SETTING,
             },
-            loop={**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING},
+            loop={
+                **ACTUATION_LOOP_SETTING,
+                **ACTUATION_SUBMAP_SETTING,
+                **ACTUATION_RESTART_SETTING,
+            },
             noise={
                 "prior_xy": 0.05,
                 "prior_xy_per_m": 0.10,

@@ -192,7 +192,7 @@ class LocalizationConfig(_Section):
     #: calibration (right for an exact or a biased odometer such as the simulator's
     #: ``none`` / ``seed_noisy``; for bare commanded motion switch it off and take the loop
     #: settings measured for it, ``{"calibration": {"enabled": False}, "loop":
-    #: {**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING}, "graph":
+    #: {**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING, **ACTUATION_RESTART_SETTING}, "graph":
     #: {**ACTUATION_PARKED_SETTING, **ACTUATION_HEADING_SETTING}}`` from
     #: ``evaluation.experiments.localization_ate``; the
     #: experiment's setting also has a wider prior and drift scale,

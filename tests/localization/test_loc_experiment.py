@@ -245,7 +245,7 @@ def test_before_settings_switch_the_new_checks_off() -> None:
 
 
 def _recorded(
-    house: int, chain_info: bool = True, eighteenth: bool = True
+    house: int, chain_info: bool = True, eighteenth: bool = True, nineteenth: bool = True
 ) -> tuple[Recording, LocalizerConfig]:
     """The recorded ``actuation_only`` episode of ``house`` (500 steps, 128² depth) and the
     experiment's configuration of it in ``pose_graph`` mode. ``chain_info=False``: with the
@@ -259,7 +259,9 @@ def _recorded(
     ``ACTUATION_HEADING_SETTING``), for the same reason: they change the episodes these
     mechanisms were measured on (5006 without partial closures 0.115 m instead of > 0.4 m
     with the submap; 4006's 30 % run within 1.2× without the second chance; under the
-    heading scale the 3009 and 2009 runs no longer go the way their tests describe)."""
+    heading scale the 3009 and 2009 runs no longer go the way their tests describe); it
+    implies ``nineteenth=False``: without the restarted closure registration
+    (``ACTUATION_RESTART_SETTING``), which changes the closures of every episode."""
     pytest.importorskip("semreg.sim")
     from evaluation.experiments.localization_ate import (
         _with_mode,
@@ -277,6 +279,8 @@ def _recorded(
             config,
             ["loop.submap=0", "graph.parked_chain_chi2=null", "graph.step_heading_scale=1.0"],
         )
+    if not (eighteenth and nineteenth):
+        config = with_overrides(config, ["loop.restart_below=0"])
     return record_episode("actuation_only", house, 500, 128), config
 
 
@@ -512,10 +516,12 @@ def test_submap_verification_closes_the_loop_a_turn_facing_one_wall_leaves_open(
     0.5 m along the wall; every later pose inherits it. The first 36 steps' keyframes each
     see one or two walls, and registered alone against the revisit (steps 168–177) they
     reach a fitness of 0.3–0.5, under the 0.6 a closure needs, so without the submap no
-    closure ties the revisit to the start. Merged with their ±3 neighbours they do."""
+    closure ties the revisit to the start. Merged with their ±3 neighbours they do.
+    Without the restarted registration of the nineteenth session: restarted, the single
+    keyframes reach the start as well (0.058 m without the submap)."""
     from evaluation.experiments.localization_ate import with_overrides
 
-    rec, config = _recorded(3001)
+    rec, config = _recorded(3001, nineteenth=False)
     assert config.loop.submap == 3
     off = with_overrides(config, ["loop.submap=0"])
     steps = _odometry(config, rec)
@@ -702,3 +708,93 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
     assert cold.settings["config"]["seed_noisy"]["calibration"]["initial_offsets"] is None
     assert cold.settings["config"]["seed_noisy"]["calibration"]["initial_sigma"] is None
     assert "calibration_house" not in cold.settings
+
+
+def _tight_and_wrong(loc: Localizer, gt: np.ndarray) -> set[tuple[int, int]]:
+    """Closures the graph was given (active, parked or removed) whose measurement is over
+    χ²(3, 99.9 %) from the true relative pose under their own covariance."""
+    assert loc.graph is not None
+    out = set()
+    for c in loc.graph.loop_closures:
+        e = se2_between(se2_between(gt[c.i], gt[c.j]), c.measured)
+        e[2] = float(wrap_angle(e[2]))
+        if e @ np.linalg.solve(c.covariance, e) > 16.27:
+            out.add((c.i, c.j))
+    return out
+
+
+@pytest.mark.slow
+def test_restarted_registration_leaves_the_neighbouring_minimum_of_a_turned_guess() -> None:
+    """House 4006 (``actuation_only``): when the robot is back at the start, the graph's
+    guesses for 12/13 → 201 and 10/11 → 213 are 0.2–0.3 rad off, and their registrations
+    stop in a neighbouring minimum about 0.5 m from the truth, at fitness 0.62–0.78 with an
+    rmse under 3 mm: verified, with σ 8 cm (seven closures of the run are that far off).
+    In the 30 % run GNC keeps them over the true closures of the same revisit (2.61× the
+    clean graph, under the eighteenth session's code, which also scaled the heading
+    variance of the steps on the reported motion). Restarted from around the guess
+    (``loop={"restart_below": 0.95}``, the experiment's setting) they reach the truth at
+    fitness 1, no closure of the run is off by more than its covariance allows, the clean
+    graph is better by more than a centimetre and the 30 % run is at its clean ATE."""
+    from evaluation.experiments.localization_ate import run_episode, with_overrides
+
+    rec, config = _recorded(4006)
+    assert config.loop.restart_below > 0
+    off = with_overrides(config, ["loop.restart_below=0"])
+    gt = rec.poses
+    steps = _odometry(config, rec)  # the loop settings do not touch the odometry
+    assert {(12, 201), (13, 201), (10, 213)} <= _tight_and_wrong(_replay(off, rec, steps), gt)
+    assert not _tight_and_wrong(_replay(config, rec, steps), gt)  # none in the whole run
+    res = {}
+    for name, c in (("on", config), ("off", off)):
+        # the experiment's own draws (seed 4, episode 6)
+        trajs, _, kept, _, _ = run_episode(
+            rec, c, [0.1, 0.3], np.random.default_rng([4, 6, 99]), graph_only=True
+        )
+        assert kept["pose_graph_out30"] == 0, (name, kept)
+        clean = ate(trajs["pose_graph"], gt).rmse
+        res[name] = (clean, ate(trajs["pose_graph_out30"], gt).rmse / clean)
+    assert res["on"][0] < res["off"][0] - 0.01 and res["on"][1] <= 1.2, res
+
+
+@pytest.mark.slow
+def test_a_step_on_the_reported_turn_keeps_its_heading_variance_in_the_graph(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """House 4017 (``actuation_only``): at step 393 the scan match would correct the
+    reported turn by 0.35 rad, over the odometry's bound, so the step falls back to the
+    reported motion, 0.347 rad off at a heading σ of 0.115 (3σ). Heading-scaled like a
+    scan-matched step (σ 0.058, 6σ) the chain claims a heading it does not have: in the
+    10 % run a batch check scheduled by parked false closures removes the true 276 → 441
+    that carries the correction, and the run ends about 9× its clean ATE. The steps on the
+    reported motion keep their variance (the experiment's setting) and the run is at 1.00×.
+    The scaled variant is the earlier code's ``Localizer._heading_scaled``, patched in."""
+    import math
+
+    from evaluation.experiments.localization_ate import run_episode
+    from localization import pipeline
+    from localization.odometry import SOURCE_PRIOR
+
+    rec, config = _recorded(4017)
+    gt = rec.poses
+    steps = _odometry(config, rec)
+    s393 = steps[393]
+    err = wrap_angle(se2_between(se2_between(gt[392], gt[393]), s393.delta)[2])
+    assert s393.source == SOURCE_PRIOR and abs(err) > 2.5 * math.sqrt(s393.covariance[2, 2])
+
+    def ratio() -> float:
+        trajs, _, kept, _, _ = run_episode(
+            rec, config, [0.1], np.random.default_rng([4, 17, 99]), graph_only=True
+        )
+        assert kept["pose_graph_out10"] == 0, kept
+        return float(ate(trajs["pose_graph_out10"], gt).rmse / ate(trajs["pose_graph"], gt).rmse)
+
+    on = ratio()
+
+    def every_step_scaled(self: Localizer, cov: np.ndarray, source: str) -> np.ndarray:
+        f = self.config.graph.step_heading_scale
+        s = np.array([1.0, 1.0, math.sqrt(f)])
+        return np.asarray(cov * np.outer(s, s), dtype=np.float64)
+
+    monkeypatch.setattr(pipeline.Localizer, "_heading_scaled", every_step_scaled)
+    scaled = ratio()
+    assert scaled > 2 and on <= 1.2, (scaled, on)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import Episode
@@ -17,6 +19,7 @@ from localization import (
     PoseError,
 )
 from localization.geometry import se2_between
+from localization.odometry import SOURCE_PRIOR
 from localization.trajectory import ate
 
 
@@ -194,8 +197,9 @@ def test_localizer_gnc_uses_the_configured_threshold(
 def test_step_heading_scale_scales_the_steps_heading_variance_in_the_graph(
     box_episode: Episode,
 ) -> None:
-    """``graph={"step_heading_scale": f}``: the graph's step factors carry ``S Σ S`` with
-    ``S = diag(1, 1, √f)`` (heading variance × f, its covariances with x, y × √f); the
+    """``graph={"step_heading_scale": f}``: the graph's scan-matched step factors carry
+    ``S Σ S`` with ``S = diag(1, 1, √f)`` (heading variance × f, its covariances with x, y ×
+    √f); steps on the reported motion's prior (a fallback, or no depth) keep theirs; the
     odometry, and so the graph's poses without closures, are unchanged. Bad values raise
     when the config is built."""
     from localization.pipeline import make_odometry
@@ -213,17 +217,23 @@ def test_step_heading_scale_scales_the_steps_heading_variance_in_the_graph(
         u = ep.odometry[k - 1] if k else np.zeros(3)
         for loc in locs:
             loc.step_odometry(st, u)
-    for loc in locs:  # a step without depth takes the reported motion's prior: scaled too
-        loc.step(None, ep.odometry[n - 1])
+    # a step on the reported motion's prior (the odometry's fallback), and one without depth
+    prior = replace(steps[3], source=SOURCE_PRIOR, fallback="test: ICP not used")
+    for loc in locs:
+        loc.step_odometry(prior, ep.odometry[n - 1])
+        loc.step(None, ep.odometry[n])
     g0, g1 = (loc.graph for loc in locs)
     assert g0 is not None and g1 is not None
     c0, c1 = g0._step_covs.view(), g1._step_covs.view()
-    assert len(c0) == n
+    assert len(c0) == n + 1
+    assert all(st.source != SOURCE_PRIOR for st in steps[1:])
     s = np.array([1.0, 1.0, 0.5])
-    np.testing.assert_allclose(c1, c0 * np.outer(s, s), rtol=1e-12)
-    assert np.all(c1[:, 2, 2] < c0[:, 2, 2])
+    np.testing.assert_allclose(c1[: n - 1], c0[: n - 1] * np.outer(s, s), rtol=1e-12)
+    assert np.all(c1[: n - 1, 2, 2] < c0[: n - 1, 2, 2])
+    np.testing.assert_array_equal(c1[n - 1 :], c0[n - 1 :])
+    np.testing.assert_array_equal(c1[n - 1], prior.covariance)
     np.testing.assert_allclose(locs[1].trajectory(), locs[0].trajectory(), atol=1e-9)
-    assert locs[0].graph is not None and locs[0].graph.n_poses == n + 1
+    assert locs[0].graph is not None and locs[0].graph.n_poses == n + 2
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(LocalizationConfigError):
             LocalizerConfig(graph={"step_heading_scale": bad})
