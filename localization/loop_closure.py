@@ -147,10 +147,11 @@ class LoopClosureParams:
 
     ``restart_below`` > 0: a registration from the guess that matches less than this
     fraction of the scan is repeated from six starts around the guess (± ``restart_xy`` m
-    along each axis of its frame, ± ``restart_theta`` rad), and a start's fit replaces it
-    when it matches at least ``restart_margin`` more of the scan within ``max_rmse``; the
-    chosen fit then meets every other threshold, the correction bound from the guess
-    included (0 = off; see :meth:`KeyframeStore.verify`)."""
+    along each axis of its frame, ± ``restart_theta`` rad); the best start's fit (highest
+    fitness, then lowest rmse) replaces it when it matches at least ``restart_margin``
+    more of the scan within ``max_rmse``. The chosen fit is then checked against the other
+    thresholds, the correction bound from the guess included: a better fit beyond the
+    bound turns the closure away (0 = off; see :meth:`KeyframeStore.verify`)."""
 
     min_gap: int = 20
     radius: float = 1.5
@@ -205,6 +206,9 @@ class LoopClosureParams:
                 f"{self.partial_ratio}, {self.partial_sigma}"
             )
 
+        values = (self.restart_below, self.restart_xy, self.restart_theta, self.restart_margin)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            raise LocalizationConfigError(f"restart settings must be numbers, got {values}")
         restart_ok = (
             0.0 <= self.restart_below <= 1.0
             and 0.0 < self.restart_margin <= 1.0
@@ -358,6 +362,10 @@ class KeyframeStore:
         cloud = voxel_downsample(p, self.params.keyframe_voxel)
         self._clouds[k] = cloud
         self._spread[k] = float(spread)
+        # a key stored again must not keep the trees built over its old cloud or scan
+        self._trees.pop(k, None)
+        self._scan_trees.pop(k, None)
+        self._scans.pop(k, None)
         if scan is not None:
             self._scans[k] = scan
         if k >= len(self._first):
@@ -431,19 +439,29 @@ class KeyframeStore:
         guess: FloatArray,
         res: IcpResult,
         information: FloatArray | None,
-    ) -> tuple[IcpResult, FloatArray | None]:
+    ) -> tuple[IcpResult, FloatArray | None, bool]:
+        """The best of the restarts that matches at least ``restart_margin`` more of the scan
+        than the guess's fit (highest fitness, then lowest rmse; within ``max_rmse``), with
+        its information and True, or the guess's fit, its information and False."""
         # A guess off by a few tenths of a radian can converge to a neighbouring minimum
-        # where part of the scan still matches (fitness 0.6-0.8 at rmse < 1 mm, 0.5 m from
+        # where part of the scan still matches (fitness 0.6-0.8 at rmse < 3 mm, 0.5 m from
         # the truth), where a start on the other side of the truth reaches fitness 1
-        # (house 4006, docs/localization.md). The one that matches most of the scan wins;
-        # the guess's own result keeps ties, so a restart only ever replaces a poorer fit.
+        # (house 4006, docs/localization.md). Fitness is at most 1, so a fit within the
+        # margin of it cannot be beaten and is not retried.
         p = self.params
-        best, best_info = res, information
+        need = res.fitness + p.restart_margin
+        best: tuple[IcpResult, FloatArray | None] | None = None
+        if need > 1.0:
+            return res, information, False
         for d in _restart_offsets(p.restart_xy, p.restart_theta):
             r2, i2 = register(se2_compose(guess, d))
-            if r2.fitness >= best.fitness + p.restart_margin and r2.rmse <= p.max_rmse:
-                best, best_info = r2, i2
-        return best, best_info
+            if r2.fitness < need or not r2.rmse <= p.max_rmse:
+                continue
+            if best is None or (r2.fitness, -r2.rmse) > (best[0].fitness, -best[0].rmse):
+                best = (r2, i2)
+        if best is None:
+            return res, information, False
+        return best[0], best[1], True
 
     def has_scan(self, key: int) -> bool:
         """Whether ``key`` has a planar scan (verification is point-to-line then)."""
@@ -473,19 +491,25 @@ class KeyframeStore:
             return Verification(i, j, g, False, "too few keyframe points", None)
         register = self._registration(i, j, scans, neighbours)
         res, information = register(g)
+        restarted = False
         if p.restart_below > 0 and res.fitness < p.restart_below:
-            res, information = self._restart(register, g, res, information)
+            res, information, restarted = self._restart(register, g, res, information)
+        tag = " (restarted)" if restarted else ""
         corr = se2_between(g, res.pose)
         if res.fitness < p.min_fitness:
             return Verification(
-                i, j, res.pose, False, f"fitness {res.fitness:.2f} < {p.min_fitness}", res
+                i, j, res.pose, False, f"fitness {res.fitness:.2f} < {p.min_fitness}{tag}", res
             )
         if res.rmse > p.max_rmse:
-            return Verification(i, j, res.pose, False, f"rmse {res.rmse:.3f} > {p.max_rmse}", res)
+            reason = f"rmse {res.rmse:.3f} > {p.max_rmse}{tag}"
+            return Verification(i, j, res.pose, False, reason, res)
         if math.hypot(corr[0], corr[1]) > p.max_correction_m or abs(corr[2]) > p.max_correction_rad:
-            return Verification(i, j, res.pose, False, "ICP moved too far from the guess", res)
+            # a restart's better fit this far from the guess says the guess is wrong: the
+            # closure is turned away, not kept with the guess's poorer fit
+            reason = f"ICP moved too far from the guess{tag}"
+            return Verification(i, j, res.pose, False, reason, res)
         cov, weak = closure_covariance(res.pose, information, p)
         reason = "verified"
         if weak is not None:
             reason += f", partial: translation along ({weak[0]:.2f}, {weak[1]:.2f}) widened"
-        return Verification(i, j, res.pose, True, reason, res, cov, weak)
+        return Verification(i, j, res.pose, True, reason + tag, res, cov, weak)

@@ -271,12 +271,13 @@ class NoiseConfig(_Section):
 
 class GraphConfig(_Section):
     """iSAM2 and loop-closure gating (see :class:`localization.graph.PoseGraph`; ``max_parked``
-    0 turns the parked pool off). ``step_heading_scale``: each odometry step's heading
-    variance, and its covariances with x and y, × this factor as the step enters the graph
-    (``S Σ S``, ``S = diag(1, 1, √f)``; the odometry itself is unchanged, and anchor factors
-    keep their own covariance): in an ``actuation_only`` house the planar steps' heading σ
-    was ten times their measured error, and a false closure within that claimed drift
-    passed every check (docs/localization.md)."""
+    0 turns the parked pool off). ``step_heading_scale``: each scan-matched odometry step's
+    heading variance, and its covariances with x and y, × this factor as the step enters
+    the graph (``S Σ S``, ``S = diag(1, 1, √f)``; the odometry itself is unchanged, anchor
+    factors keep their own covariance, and so do steps on the reported motion's prior,
+    whose errors run at 1.45 σ rms): in an ``actuation_only`` house the planar steps'
+    heading σ was ten times their measured error, and a false closure within that claimed
+    drift passed every check (docs/localization.md)."""
 
     prior_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
     relinearize_threshold: float = 0.01

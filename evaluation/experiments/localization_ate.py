@@ -622,13 +622,14 @@ ACTUATION_SUBMAP_SETTING: dict[str, int] = {"submap": 3}
 #: the clean graph; 1.00x with the test).
 ACTUATION_PARKED_SETTING: dict[str, float] = {"parked_chain_chi2": 16.266}
 
-#: ``actuation_only`` steps' heading variance in the graph (``GraphConfig.step_heading_scale``):
-#: × 0.25 (σ halved). The planar steps' heading σ is about ten times their error there (house
-#: 13, steps 5–76: 0.0166 rad rms against 0.0016), so a false closure 0.18 rad off within the
-#: claimed drift passed the gate, PCM and GNC (30 % run 4.67x; 1.00x with the scale). All 200
-#: episodes with the submap and the chain test: mean 0.080 -> 0.076 m, every 10 % run within
-#: 1.015x (1.191 before); 0.1 doubled house 8000's clean graph (eighteenth session,
-#: docs/results).
+#: ``actuation_only`` scan-matched steps' heading variance in the graph
+#: (``GraphConfig.step_heading_scale``; steps on the reported motion keep theirs, nineteenth
+#: session): × 0.25 (σ halved). The planar steps' heading σ is about ten times their error
+#: there (house 13, steps 5–76: 0.0166 rad rms against 0.0016), so a false closure 0.18 rad
+#: off within the claimed drift passed the gate, PCM and GNC (30 % run 4.67x; 1.00x with the
+#: scale). All 200 episodes with the submap and the chain test: mean 0.080 -> 0.076 m, every
+#: 10 % run within 1.015x (1.191 before); 0.1 doubled house 8000's clean graph (eighteenth
+#: session, docs/results).
 ACTUATION_HEADING_SETTING: dict[str, float] = {"step_heading_scale": 0.25}
 
 #: ``actuation_only`` restarted closure registration (``LoopConfig.restart_below``): a

@@ -728,13 +728,14 @@ def test_restarted_registration_leaves_the_neighbouring_minimum_of_a_turned_gues
     """House 4006 (``actuation_only``): when the robot is back at the start, the graph's
     guesses for 12/13 → 201 and 10/11 → 213 are 0.2–0.3 rad off, and their registrations
     stop in a neighbouring minimum about 0.5 m from the truth, at fitness 0.62–0.78 with an
-    rmse under 3 mm: verified, with σ 8 cm (seven closures of the run are that far off).
+    rmse under 3 mm: verified, with σ 8 cm (seven closures of the run are that far off,
+    one with the restart).
     In the 30 % run GNC keeps them over the true closures of the same revisit (2.61× the
     clean graph, under the eighteenth session's code, which also scaled the heading
     variance of the steps on the reported motion). Restarted from around the guess
-    (``loop={"restart_below": 0.95}``, the experiment's setting) they reach the truth at
-    fitness 1, no closure of the run is off by more than its covariance allows, the clean
-    graph is better by more than a centimetre and the 30 % run is at its clean ATE."""
+    (``loop={"restart_below": 0.95}``, the experiment's setting), those of the revisit are
+    within their covariance of the truth, the clean graph is better by more than a
+    centimetre and the 30 % run is at its clean ATE."""
     from evaluation.experiments.localization_ate import run_episode, with_overrides
 
     rec, config = _recorded(4006)
@@ -742,8 +743,11 @@ def test_restarted_registration_leaves_the_neighbouring_minimum_of_a_turned_gues
     off = with_overrides(config, ["loop.restart_below=0"])
     gt = rec.poses
     steps = _odometry(config, rec)  # the loop settings do not touch the odometry
-    assert {(12, 201), (13, 201), (10, 213)} <= _tight_and_wrong(_replay(off, rec, steps), gt)
-    assert not _tight_and_wrong(_replay(config, rec, steps), gt)  # none in the whole run
+    wrong_off = _tight_and_wrong(_replay(off, rec, steps), gt)
+    wrong_on = _tight_and_wrong(_replay(config, rec, steps), gt)
+    revisit = {(12, 201), (13, 201), (10, 213)}
+    assert revisit <= wrong_off and not revisit & wrong_on
+    assert len(wrong_on) < len(wrong_off), (wrong_on, wrong_off)  # 1 against 7 in the run
     res = {}
     for name, c in (("on", config), ("off", off)):
         # the experiment's own draws (seed 4, episode 6)

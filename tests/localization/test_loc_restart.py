@@ -4,6 +4,7 @@ that matches the most of the scan wins."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -12,12 +13,24 @@ import pytest
 
 from localization import LocalizerConfig
 from localization.errors import LocalizationConfigError
-from localization.loop_closure import KeyframeStore, LoopClosureParams, icp_se2
+from localization.loop_closure import (
+    IcpResult,
+    KeyframeStore,
+    LoopClosureParams,
+    icp_se2,
+    weak_direction,
+)
+from localization.planar import Scan2D, register_scans
 
 
 def _box(cx: float, s: float = 0.3, n: int = 30) -> np.ndarray:
+    return _box_normals(cx, s, n)[0]
+
+
+def _box_normals(cx: float, s: float = 0.3, n: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """The four sides of a square box centred at (cx, 0): points (4n, 2), unit normals."""
     t = np.linspace(-s / 2, s / 2, n)
-    return np.concatenate(
+    points = np.concatenate(
         [
             np.c_[cx + t, np.full(n, -s / 2)],
             np.c_[cx + t, np.full(n, s / 2)],
@@ -25,6 +38,8 @@ def _box(cx: float, s: float = 0.3, n: int = 30) -> np.ndarray:
             np.c_[np.full(n, cx + s / 2), t],
         ]
     )
+    normals = np.repeat(np.array([[0.0, -1.0], [0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]]), n, axis=0)
+    return points, normals
 
 
 def _scene() -> tuple[np.ndarray, np.ndarray]:
@@ -85,7 +100,7 @@ def test_a_restarted_fit_still_meets_the_correction_bound() -> None:
     # the restart's fit is 0.5 m from the guess, over a 0.3 m bound: turned away, not
     # replaced by the guess's own poorer fit
     v = _store(restart_below=0.95, max_correction_m=0.3).verify(0, 1, (0.5, 0.0, 0.0))
-    assert not v.accepted and v.reason == "ICP moved too far from the guess"
+    assert not v.accepted and v.reason == "ICP moved too far from the guess (restarted)"
 
 
 @pytest.mark.parametrize(
@@ -97,6 +112,9 @@ def test_a_restarted_fit_still_meets_the_correction_bound() -> None:
         {"restart_theta": float("nan")},
         {"restart_margin": 0.0},
         {"restart_margin": 1.5},
+        {"restart_below": float("nan")},
+        {"restart_margin": float("nan")},
+        {"restart_xy": float("inf")},
     ],
 )
 def test_bad_restart_settings_raise(kw: dict[str, Any]) -> None:
@@ -104,3 +122,90 @@ def test_bad_restart_settings_raise(kw: dict[str, Any]) -> None:
         replace(LoopClosureParams(), **kw)
     with pytest.raises(LocalizationConfigError):
         LocalizerConfig(loop=kw)
+
+
+def test_a_bool_is_not_a_restart_fraction() -> None:
+    with pytest.raises(LocalizationConfigError):
+        replace(LoopClosureParams(), restart_below=True)
+
+
+def _scan_store(**kw: Any) -> tuple[KeyframeStore, Scan2D, Scan2D]:
+    """The two-box scene as planar scans (point-to-line verification, partial closures on)."""
+    wall = np.c_[np.linspace(-1.5, 0.6, 120), np.full(120, 1.2)]
+    wall_n = np.tile([0.0, -1.0], (120, 1))
+    (b0, n0), (b1, n1) = _box_normals(0.0), _box_normals(1.0)
+    tp, tn = np.concatenate([b0, b1, wall]), np.concatenate([n0, n1, wall_n])
+    sp, sn = np.concatenate([b0, wall]), np.concatenate([n0, wall_n])
+    target, source = Scan2D(tp, tn, np.full(len(tp), 1e4)), Scan2D(sp, sn, np.full(len(sp), 1e4))
+    params = LoopClosureParams(keyframe_voxel=0.02, min_points=50, partial_ratio=0.05)
+    store = KeyframeStore(replace(params, **kw))
+    store.add(0, np.c_[tp, np.zeros(len(tp))], 1.0, target)
+    store.add(1, np.c_[sp, np.zeros(len(sp))], 1.0, source)
+    return store, source, target
+
+
+def test_a_restarted_scan_registration_keeps_the_winning_fits_information() -> None:
+    store, source, target = _scan_store()
+    guess = (0.5, 0.0, 0.0)
+    # from the guess the point-to-line fit matches the wall alone: too little, and the
+    # information it has constrains one direction only
+    _, info, frac, _ = register_scans(source, target, guess)
+    assert frac < 0.6 and weak_direction(guess, info)[1] < 0.05
+    off = store.verify(0, 1, guess)
+    assert not off.accepted and off.reason.startswith("fitness")
+    on = _scan_store(restart_below=0.95)[0].verify(0, 1, guess)
+    assert on.accepted and on.reason == "verified (restarted)", on.reason
+    assert on.icp is not None and on.icp.fitness > 0.95
+    assert np.abs(on.measured).max() < 1e-3
+    # paired with the guess's information the closure would be partial (widened by 5 m)
+    assert on.weak is None
+    np.testing.assert_array_equal(on.covariance, store.params.covariance())
+
+
+def test_the_best_restart_wins_whatever_the_order_of_the_starts() -> None:
+    """Among the starts that beat the guess's fit by the margin, the highest fitness wins
+    (then the lowest rmse), not the first one found."""
+    store = KeyframeStore(LoopClosureParams(restart_below=0.95))
+    guess = np.zeros(3)
+    own = IcpResult(np.array([0.5, 0.0, 0.0]), 0.70, 0.001, 0, 100)
+
+    def stub(
+        fits: dict[tuple[float, float, float], tuple[float, float]],
+    ) -> Callable[[np.ndarray], tuple[IcpResult, np.ndarray | None]]:
+        def register(start: np.ndarray) -> tuple[IcpResult, np.ndarray | None]:
+            fit, rmse = fits.get(tuple(np.round(start, 6).tolist()), (0.0, 1.0))
+            return IcpResult(start.copy(), fit, rmse, 0, 100), np.eye(3) * fit
+
+        return register
+
+    x, t = store.params.restart_xy, store.params.restart_theta
+    # the +x start clears the margin first; the -x start matches more and wins
+    res, info, restarted = store._restart(
+        stub({(x, 0.0, 0.0): (0.92, 0.001), (-x, 0.0, 0.0): (1.0, 0.001)}), guess, own, None
+    )
+    assert restarted and res.fitness == 1.0 and res.pose[0] == pytest.approx(-x)
+    assert info is not None and info[0, 0] == 1.0  # the winner's own information
+    # equal fitness: the lower rmse; a better fit over max_rmse never counts
+    res, _, _ = store._restart(
+        stub(
+            {(0.0, x, 0.0): (0.9, 0.004), (0.0, 0.0, t): (0.9, 0.002), (0.0, -x, 0.0): (1.0, 0.2)}
+        ),
+        guess,
+        own,
+        None,
+    )
+    assert res.pose[2] == pytest.approx(t)
+    # nothing beats the guess's fit by the margin: the guess's own fit, not restarted
+    res, info, restarted = store._restart(stub({(x, 0.0, 0.0): (0.75, 0.0)}), guess, own, None)
+    assert res is own and info is None and not restarted
+
+
+def test_a_keyframe_stored_again_is_registered_against_its_new_cloud() -> None:
+    target = _scene()[1]
+    store = _store()
+    first = store.verify(0, 1, (0.0, 0.0, 0.0))  # builds and caches key 0's tree
+    assert first.accepted and np.abs(first.measured).max() < 1e-6
+    store.add(0, target + np.array([0.2, 0.0, 0.0]), 1.0)  # the same key, 0.2 m along x
+    again = store.verify(0, 1, (0.0, 0.0, 0.0))
+    assert again.accepted and again.icp is not None and again.icp.fitness == 1.0
+    np.testing.assert_allclose(again.measured, [0.2, 0.0, 0.0], atol=0.03)
