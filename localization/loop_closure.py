@@ -450,9 +450,9 @@ class KeyframeStore:
         # margin of it cannot be beaten and is not retried.
         p = self.params
         need = res.fitness + p.restart_margin
-        best: tuple[IcpResult, FloatArray | None] | None = None
         if need > 1.0:
             return res, information, False
+        best: tuple[IcpResult, FloatArray | None] | None = None
         for d in _restart_offsets(p.restart_xy, p.restart_theta):
             r2, i2 = register(se2_compose(guess, d))
             if r2.fitness < need or not r2.rmse <= p.max_rmse:

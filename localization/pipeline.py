@@ -645,7 +645,8 @@ class Localizer:
             self._poses.append(pose)
             return StepResult(self._step, pose, self._filter.covariance, SOURCE_PRIOR, fallback)
         if self._graph is not None:
-            k = self._graph.add_odometry(u, self._heading_scaled(cov, SOURCE_PRIOR))
+            # the reported motion's prior: not heading-scaled (see _heading_scaled)
+            k = self._graph.add_odometry(u, cov)
             return StepResult(k, self._graph.latest(), self._graph_cov(k), SOURCE_PRIOR, fallback)
         pose = self._accumulate(u, cov)
         return StepResult(self._step, pose, self._cov.copy(), SOURCE_PRIOR, fallback)

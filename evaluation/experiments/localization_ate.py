@@ -55,7 +55,7 @@ from localization import CameraModel, Localizer, LocalizerConfig
 from localization.errors import LocalizationConfigError, LocalizationError
 from localization.geometry import se2_between, se2_integrate, wrap_angle
 from localization.odometry import OdometryStep
-from localization.pipeline import PLANAR_SETTING, OdometryBackend, make_odometry
+from localization.pipeline import PLANAR_SETTING, OdometryBackend, make_loop_params, make_odometry
 from localization.trajectory import ate
 
 FloatArray = NDArray[np.float64]
@@ -234,7 +234,7 @@ def run_episode(
         trajs[mode] = loc.trajectory()
     injected: dict[str, int] = {}
     kept: dict[str, int] = {}
-    lc_cov = np.diag([config.loop.sigma_xy**2, config.loop.sigma_xy**2, config.loop.sigma_theta**2])
+    lc_cov = make_loop_params(config).covariance()
     min_gap = config.loop.min_gap
     for f in outlier_fractions:
         if f <= 0:

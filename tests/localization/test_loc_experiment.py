@@ -13,6 +13,7 @@ from localization import Localizer, LocalizerConfig
 from localization.geometry import se2_between, wrap_angle
 from localization.graph import LoopClosureRecord
 from localization.odometry import MotionNoise, OdometryStep
+from localization.pipeline import make_loop_params
 from localization.trajectory import ate
 
 if TYPE_CHECKING:
@@ -328,7 +329,7 @@ def test_a_false_closure_that_bends_the_estimate_is_outvoted_later() -> None:
     z_false = np.array([0.3838814346310239, -0.024557041177947516, -0.5401657232552484])
     err = se2_between(se2_between(gt[128], gt[430]), z_false)
     assert np.hypot(err[0], err[1]) > 0.9 and abs(err[2]) > 0.6
-    cov = np.diag([base.loop.sigma_xy**2, base.loop.sigma_xy**2, base.loop.sigma_theta**2])
+    cov = make_loop_params(base).covariance()
 
     def run(
         config: LocalizerConfig, inject: bool, admitted: bool = True
@@ -483,7 +484,7 @@ def test_true_closures_an_early_batch_check_rejects_get_a_second_chance() -> Non
     n_false = round(0.3 / 0.7 * n_true)
     gap = config.loop.min_gap
     at = set(np.random.default_rng([4, 6, 5001]).choice(np.arange(gap, 500), n_false, False))
-    lc_cov = np.diag([config.loop.sigma_xy**2, config.loop.sigma_xy**2, config.loop.sigma_theta**2])
+    lc_cov = make_loop_params(config).covariance()
 
     def injected(c: LocalizerConfig) -> tuple[float, int]:
         rng = np.random.default_rng([4, 6, 7001])
@@ -559,7 +560,7 @@ def test_parked_false_closures_far_from_the_chain_cannot_outvote_a_true_one() ->
     steps = _odometry(config, rec)
     gt = rec.poses
     gap = config.loop.min_gap
-    lc_cov = np.diag([config.loop.sigma_xy**2, config.loop.sigma_xy**2, config.loop.sigma_theta**2])
+    lc_cov = make_loop_params(config).covariance()
     out = {}
     for name, c in (("on", config), ("off", off)):
         clean = _replay(c, rec, steps)
@@ -616,7 +617,7 @@ def test_a_false_closure_within_the_claimed_heading_drift_needs_realistic_step_h
     z_false = np.array([0.7296111788379487, -0.48100621472634447, -0.044259771062520215])
     err = se2_between(se2_between(gt[5], gt[76]), z_false)
     assert np.hypot(err[0], err[1]) > 0.4 and abs(err[2]) > 0.15
-    cov = np.diag([config.loop.sigma_xy**2, config.loop.sigma_xy**2, config.loop.sigma_theta**2])
+    cov = make_loop_params(config).covariance()
     out = {}
     for name, c in (("on", config), ("off", off)):
         ids: list[int | None] = []
