@@ -238,12 +238,18 @@ class HealthReport:
     backend's rival minima: ``(offset (3,), cost ratio)`` per other converged start, the
     offset from the chosen registration's step in the previous base frame (m, m, rad; after
     a fallback the chosen registration is the rejected one) and its truncated cost over the
-    chosen one's (see :mod:`localization.planar`)."""
+    chosen one's (see :mod:`localization.planar`). The planar backend's turn check:
+    ``turn_disagreement`` (rad), the step's heading minus the turn the two frames' wall
+    directions measure, modulo 90° (None when it was not checked), and ``turn_offset`` (3,),
+    the step minus the frame-to-frame registration in the previous base frame (m, m, rad),
+    by whose outer product the step's covariance was widened (None when it was not)."""
 
     n_points: int
     normal_spread: float
     correction: FloatArray | None
     rivals: tuple[tuple[FloatArray, float], ...] = ()
+    turn_disagreement: float | None = None
+    turn_offset: FloatArray | None = None
 
 
 @dataclass(frozen=True)

@@ -199,6 +199,8 @@ class PlanarConfig(_Section):
     wall_gate: float = PlanarParams.wall_gate
     wall_grid_refine: bool = PlanarParams.wall_grid_refine
     wall_grid_frames: int = Field(default=PlanarParams.wall_grid_frames, ge=1)
+    turn_chi2: float = PlanarParams.turn_chi2
+    turn_sigma: float = PlanarParams.turn_sigma
 
     def _check_values(self) -> None:
         _planar_params(self)
@@ -701,6 +703,17 @@ class Localizer:
         s = np.array([1.0, 1.0, math.sqrt(f)])
         return np.asarray(cov * np.outer(s, s), dtype=np.float64)
 
+    def _step_covariance(self, od: OdometryStep) -> FloatArray:
+        """The step's (3, 3) covariance in the graph: heading-scaled, with the planar turn
+        check's widening added after the scale, not scaled with it. The widening is the
+        measured offset of the step from the frame-to-frame registration, i.e. about its
+        error, where the scale's premise is a σ several times the error."""
+        off = od.health.turn_offset
+        if off is None:
+            return self._heading_scaled(od.covariance, od.source)
+        widening = np.outer(off, off)
+        return self._heading_scaled(od.covariance - widening, od.source) + widening
+
     def _step_graph(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
         assert self._graph is not None and self._keyframes is not None
         if first:
@@ -720,9 +733,7 @@ class Localizer:
         seq = None
         if anchors and od.sequential_covariance is not None:
             seq = (od.delta, self._heading_scaled(od.sequential_covariance, od.source))
-        self._graph.add_odometry(
-            od.delta, self._heading_scaled(od.covariance, od.source), anchors, seq
-        )
+        self._graph.add_odometry(od.delta, self._step_covariance(od), anchors, seq)
         self._keyframes.add(k, od.points, od.health.normal_spread, od.scan)
         events: list[LoopClosureEvent] = []
         correction: PoseCorrection | None = None

@@ -105,6 +105,24 @@ A correction applied in the graph instead (a heading prior per pose) was measure
 the trajectory worse: the odometry's positions were registered with its heading error, so
 correcting the heading alone moved them (docs/results/localization.md, twelfth session).
 
+Turn check (``turn_chi2`` > 0, off by default): a scan-to-map step measures the pose against
+the local map, not against the previous frame. When the map holds frames placed with an
+error — a fallback step on a reported turn 0.22 rad off, and the frames registered onto it
+after — a later registration can snap back to the older keyframes: the pose is right again,
+but the step, as a relative motion from the previous pose, carries the whole correction at
+the registration's own σ (house 5011, ``actuation_only``, step 390: 0.21 rad off at
+σθ 0.027). In the graph every true closure that sees the frames before it then contradicts
+it. Two consecutive frames' wall directions (:func:`wall_direction`) measure the step's turn
+modulo 90° without the map (two directions at ``turn_sigma`` each: about 0.7°); a step
+whose heading disagrees beyond ``turn_chi2`` is registered once more onto the previous
+frame's scan alone, from the walls' turn, and the step's covariance in the graph is widened
+by the outer product of the difference (as for rival minima, the odometry itself is
+unchanged; the graph's heading scale, ``GraphConfig.step_heading_scale``, applies to the
+step's covariance before the widening, not to the widening). The graph then takes the
+step from the odometry when nothing contradicts it and lets closures decide when they do.
+The check needs a wall direction in both frames (474 of 500 steps in house 5011) and a step
+that is off in heading: a catch-up in translation alone passes it.
+
 Frames as in :mod:`localization.geometry`: base frame x forward, y left; the odometry frame
 is the first frame's base frame; poses (x [m], y [m], θ [rad]).
 """
@@ -240,6 +258,8 @@ class PlanarParams:
     wall_gate: float = 0.1
     wall_grid_refine: bool = False
     wall_grid_frames: int = 1
+    turn_chi2: float = 0.0
+    turn_sigma: float = 0.0087
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
@@ -298,6 +318,10 @@ class PlanarParams:
             )
         if self.wall_grid_frames < 1:
             raise LocalizationConfigError(f"wall_grid_frames must be >= 1: {self.wall_grid_frames}")
+        for name in ("turn_chi2", "turn_sigma"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (math.isfinite(v) and v >= 0):
+                raise LocalizationConfigError(f"{name} must be a finite number >= 0: {v!r}")
         if self.map_radius > 0 and self.anchors:
             raise LocalizationConfigError(
                 "anchors need the window map (map_radius = 0): the persistent map's cells "
@@ -595,6 +619,8 @@ class PlanarScanOdometry:
         self._wall_grid: float | None = None  # the walls' direction in the odometry frame
         self._wall_grid_var = 0.0  # its variance (rad²); stays 0 unless wall_grid_refine
         self._wall_votes: list[complex] = []  # exp(4i(θ + φ)) of the grid's first frames
+        self._last_scan: Scan2D | None = None  # the previous frame's, for the turn check
+        self._last_phi: float | None = None  # its wall direction (None: none, or no frame)
 
     @property
     def pose(self) -> FloatArray:
@@ -606,6 +632,7 @@ class PlanarScanOdometry:
         u, _ = calibrated_prior(self.calibration, self.noise, odometry)
         if self._started:
             self._pose = se2_compose(self._pose, u)
+        self._last_phi = None  # the next frame's turn spans this motion too
         self._frame += 1
 
     def _wall_update(self, pose: FloatArray, heading_var: float, phi: float) -> FloatArray:
@@ -764,10 +791,13 @@ class PlanarScanOdometry:
         kiss_delta = self.kiss_seed.step(depth, prior).delta if self.kiss_seed else None
         spread = _normal_spread(scan)
         hp, pp = self.health_params, self.params
-        phi = wall_direction(scan, pp.wall_min_concentration) if pp.wall_sigma > 0 else None
+        walls = pp.wall_sigma > 0
+        phi = wall_direction(scan, pp.wall_min_concentration) if walls or pp.turn_chi2 else None
         if not self._started:
-            if phi is not None:
+            if phi is not None and walls:
                 self._wall_update(self._pose, 0.0, phi)
+            if pp.turn_chi2 > 0:
+                self._last_scan, self._last_phi = scan, phi
             self._keyframes.append((self._pose.copy(), scan, self._frame))
             self._rebuild()
             self._started = True
@@ -889,13 +919,25 @@ class PlanarScanOdometry:
                         f"degenerate geometry: the scan constrains translation along "
                         f"({along[0]:.2f}, {along[1]:.2f}) less than the reported motion does"
                     )
-        if phi is not None:
+        if phi is not None and walls:
             # the heading variance (the same in the step's frame and the odometry frame): the
             # registration's, or the reported motion's with what it carries from the steps
             # since the last full registration
             step_cov = cov if src != SOURCE_PRIOR else prior_cov + self._pending_cov
             new_pose = self._wall_update(new_pose, float(step_cov[2, 2]), phi)
         delta = se2_between(self._pose, new_pose)
+        turn_dis: float | None = None
+        turn_off: FloatArray | None = None
+        if pp.turn_chi2 > 0 and phi is not None and self._last_phi is not None:
+            turn_dis = _quarter_wrap(float(delta[2]) - (self._last_phi - phi))
+            if turn_dis**2 > pp.turn_chi2 * (cov[2, 2] + 2.0 * pp.turn_sigma**2):
+                turn_off = self._turn_offset(scan, delta, turn_dis, prior, prior_cov)
+                cov = cov + np.outer(turn_off, turn_off)
+                if anchors:  # as for rivals: an anchor would hold the step at its precision
+                    anchors = ()
+                    self._anchor_floor = self._frame
+        if pp.turn_chi2 > 0:
+            self._last_scan, self._last_phi = scan, phi
         if src == SOURCE_ICP and fallback is None:
             if self.calibration is not None:
                 self.calibration.update(raw, delta)
@@ -923,7 +965,7 @@ class PlanarScanOdometry:
             cov,
             src,
             fallback,
-            HealthReport(len(scan), spread, correction, tuple(rivals)),
+            HealthReport(len(scan), spread, correction, tuple(rivals), turn_dis, turn_off),
             closure_pts,
             prior,
             prior_cov,
@@ -931,6 +973,34 @@ class PlanarScanOdometry:
             anchors,
             seq_cov if anchors else None,
         )
+
+    def _turn_offset(
+        self, scan: Scan2D, delta: FloatArray, dis: float, prior: FloatArray, prior_cov: FloatArray
+    ) -> FloatArray:
+        """The step ``delta`` (3,) minus the registration of ``scan`` onto the previous
+        frame's scan alone (m, m, rad, the previous base frame), aligned from the prior's
+        translation at the turn the wall directions measure (``delta``'s heading − ``dis``)
+        under the prior ``N(prior, prior_cov)``; ``(0, 0, dis)`` when that registration
+        fails (too few points, fitness below ``min_fitness``, no information) or settles
+        nearer the step's heading than the walls' turn."""
+        pp = self.params
+        heading_only = np.array([0.0, 0.0, dis])
+        prev = self._last_scan
+        if prev is None or min(len(prev), len(scan)) < pp.min_points:
+            return heading_only
+        turn = float(delta[2]) - dis
+        start = np.array([prior[0], prior[1], turn])
+        info0 = np.asarray(np.linalg.inv(prior_cov), dtype=np.float64)
+        pose, info, frac, _ = align_point_to_line(
+            scan, prev.points, prev.normals, cKDTree(prev.points), start, prior, info0, pp
+        )
+        if frac < pp.min_fitness or not info.any():
+            return heading_only
+        if abs(_quarter_wrap(float(pose[2]) - turn)) > 0.5 * abs(dis):
+            return heading_only
+        d = delta - pose
+        d[2] = wrap_angle_float(float(d[2]))
+        return d
 
     def _closure_cloud(
         self, depth: ArrayLike, base: FloatArray, valid: NDArray[np.bool_]
@@ -944,6 +1014,12 @@ class PlanarScanOdometry:
         z = base[..., 2]
         keep = valid & (z >= c.z_band[0]) & (z <= c.z_band[1])
         return voxel_downsample(base[keep], self.closure_voxel)
+
+
+def _quarter_wrap(a: float) -> float:
+    """``a`` (rad) wrapped into [−π/4, π/4): wall directions are defined modulo 90°."""
+    q = math.pi / 2
+    return (a + q / 2) % q - q / 2
 
 
 def _widen_by_rivals(

@@ -642,6 +642,15 @@ ACTUATION_HEADING_SETTING: dict[str, float] = {"step_heading_scale": 0.25}
 #: mean 0.076 -> 0.066 m (nineteenth session, docs/results/localization.md).
 ACTUATION_RESTART_SETTING: dict[str, float] = {"restart_below": 0.95}
 
+#: ``actuation_only`` turn check (``PlanarParams.turn_chi2``, χ²(1) at 99.9 %): a scan-to-map
+#: step can carry a correction of the frames before it (house 5011, step 390: the window map
+#: held three keyframes placed by a fallback turn 0.22 rad off, the registration snapped back
+#: to the older ones, 0.21 rad off as a step at σθ 0.027), which the graph cannot tell from
+#: a wrong step. Consecutive frames' wall directions measure the turn itself (on four houses
+#: to 5 mm rms of the step's heading error); a step that disagrees gets its covariance
+#: widened by the frame-to-frame registration's offset (nineteenth session, docs/results).
+ACTUATION_TURN_SETTING: dict[str, float] = {"turn_chi2": 10.83}
+
 
 #: ``seed_noisy`` planar map: the persistent map (``PlanarParams.map_radius``) instead of the
 #: last 20 keyframes, so the odometry re-registers against a room's first map when it comes
@@ -738,8 +747,9 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`,
     closures verified against a submap (:data:`ACTUATION_SUBMAP_SETTING`), the chain test
     of parked closures (:data:`ACTUATION_PARKED_SETTING`), the steps' heading variance
-    × 0.25 in the graph (:data:`ACTUATION_HEADING_SETTING`) and restarted closure
-    registration (:data:`ACTUATION_RESTART_SETTING`).
+    × 0.25 in the graph (:data:`ACTUATION_HEADING_SETTING`), restarted closure
+    registration (:data:`ACTUATION_RESTART_SETTING`) and the turn check of the planar
+    odometry (:data:`ACTUATION_TURN_SETTING`).
     ``actuation_only`` uses :data:`PLANAR_DRIFT_SCALE`, ``seed_noisy``
     :data:`SEED_NOISY_DRIFT_SCALE`; both take the graph's default second chance for closures
     GNC removes (``GraphConfig.repark_removed``: with 30 % false closures house 4006 lost
@@ -747,7 +757,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
     if preset == "actuation_only":
         return LocalizerConfig(
             icp={"backend": "planar"},
-            planar=PLANAR_SETTING,
+            planar={**PLANAR_SETTING, **ACTUATION_TURN_SETTING},
             calibration={"enabled": False},
             graph={
                 "drift_scale": PLANAR_DRIFT_SCALE,

@@ -193,7 +193,8 @@ class LocalizationConfig(_Section):
     #: ``none`` / ``seed_noisy``; for bare commanded motion switch it off and take the loop
     #: settings measured for it, ``{"calibration": {"enabled": False}, "loop":
     #: {**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING, **ACTUATION_RESTART_SETTING}, "graph":
-    #: {**ACTUATION_PARKED_SETTING, **ACTUATION_HEADING_SETTING}}`` from
+    #: {**ACTUATION_PARKED_SETTING, **ACTUATION_HEADING_SETTING}, "planar": {**PLANAR_SETTING,
+    #: **ACTUATION_TURN_SETTING}}`` from
     #: ``evaluation.experiments.localization_ate``; the
     #: experiment's setting also has a wider prior and drift scale,
     #: ``default_experiment_config("actuation_only")``). ``{}`` = the library defaults

@@ -246,7 +246,11 @@ def test_before_settings_switch_the_new_checks_off() -> None:
 
 
 def _recorded(
-    house: int, chain_info: bool = True, eighteenth: bool = True, nineteenth: bool = True
+    house: int,
+    chain_info: bool = True,
+    eighteenth: bool = True,
+    nineteenth: bool = True,
+    twentieth: bool = True,
 ) -> tuple[Recording, LocalizerConfig]:
     """The recorded ``actuation_only`` episode of ``house`` (500 steps, 128² depth) and the
     experiment's configuration of it in ``pose_graph`` mode. ``chain_info=False``: with the
@@ -262,7 +266,10 @@ def _recorded(
     with the submap; 4006's 30 % run within 1.2× without the second chance; under the
     heading scale the 3009 and 2009 runs no longer go the way their tests describe); it
     implies ``nineteenth=False``: without the restarted closure registration
-    (``ACTUATION_RESTART_SETTING``), which changes the closures of every episode."""
+    (``ACTUATION_RESTART_SETTING``), which changes the closures of every episode; and
+    either implies ``twentieth=False``: without the planar odometry's turn check
+    (``ACTUATION_TURN_SETTING``), which widens the steps it flags (house 2009's step 145
+    among them, with the rival minima off)."""
     pytest.importorskip("semreg.sim")
     from evaluation.experiments.localization_ate import (
         _with_mode,
@@ -282,6 +289,8 @@ def _recorded(
         )
     if not (eighteenth and nineteenth):
         config = with_overrides(config, ["loop.restart_below=0"])
+    if not (eighteenth and nineteenth and twentieth):
+        config = with_overrides(config, ["planar.turn_chi2=0"])
     return record_episode("actuation_only", house, 500, 128), config
 
 
@@ -392,6 +401,13 @@ def test_an_ambiguous_turn_stays_uncertain_until_a_closure_resolves_it() -> None
     assert any(abs(float(dr[2]) + float(err[2])) < 0.02 for dr, _ in s.health.rivals)
     assert np.sqrt(s.covariance[2, 2]) > 0.3 > 10 * np.sqrt(without[145].covariance[2, 2])
     assert graph_off > 1.0 and graph_on < 0.2, (graph_on, graph_off)
+    # the turn check (twentieth session) flags the same step without the rivals: the two
+    # frames' wall directions measure the executed turn
+    turn = LocalizerConfig(**{**d, "planar": {**d["planar"], "turn_chi2": 10.83}})
+    checked = _odometry(turn, rec)[145]
+    assert checked.health.turn_offset is not None
+    assert abs(float(checked.health.turn_offset[2]) - float(err[2])) < 0.03
+    assert np.sqrt(checked.covariance[2, 2]) > 0.3
 
 
 @pytest.mark.slow
@@ -746,9 +762,16 @@ def test_restarted_registration_leaves_the_neighbouring_minimum_of_a_turned_gues
     steps = _odometry(config, rec)  # the loop settings do not touch the odometry
     wrong_off = _tight_and_wrong(_replay(off, rec, steps), gt)
     wrong_on = _tight_and_wrong(_replay(config, rec, steps), gt)
-    revisit = {(12, 201), (13, 201), (10, 213)}
-    assert revisit <= wrong_off and not revisit & wrong_on
-    assert len(wrong_on) < len(wrong_off), (wrong_on, wrong_off)  # 1 against 7 in the run
+
+    # which of keyframes 10-13 close onto 201 / 213 wrongly depends on the graph's guesses
+    # (the turn check's widened steps move them): the revisit's window, not exact pairs
+    def revisit(pairs: set[tuple[int, int]]) -> set[tuple[int, int]]:
+        return {(i, j) for i, j in pairs if i < 20 and 195 < j < 220}
+
+    assert {(12, 201), (13, 201)} <= wrong_off and len(revisit(wrong_off)) >= 3, wrong_off
+    assert not revisit(wrong_on), wrong_on
+    # 1 against 7 under the nineteenth session's code
+    assert len(wrong_on) < len(wrong_off), (wrong_on, wrong_off)
     res = {}
     for name, c in (("on", config), ("off", off)):
         # the experiment's own draws (seed 4, episode 6)
@@ -803,3 +826,45 @@ def test_a_step_on_the_reported_turn_keeps_its_heading_variance_in_the_graph(
     monkeypatch.setattr(pipeline.Localizer, "_heading_scaled", every_step_scaled)
     scaled = ratio()
     assert scaled > 2 and on <= 1.2, (scaled, on)
+
+
+@pytest.mark.slow
+def test_a_step_that_catches_up_earlier_frames_is_widened_by_the_turn_check() -> None:
+    """House 5011 (``actuation_only``): step 387 falls back to the reported turn, 0.22 rad
+    off (the scan match's correction was over the gate), and the window map takes that
+    frame and the next two at its heading; at step 390 the registration snaps back to the
+    older keyframes. The odometry's pose is right again, but as a motion from 389 the step
+    is 0.21 rad off at σθ 0.027 (7.6σ), so every true closure that sees 387–389 contradicts
+    it: in the 30 % run batch checks remove the partial closures 377–379 → 399 and the run
+    ends 1.77× its clean ATE (nineteenth session). The wall directions of frames 389 and
+    390 measure the turn itself; the turn check (the experiment's ``planar.turn_chi2``)
+    widens the step by its offset from a frame-to-frame registration, which is the step's
+    error to 2 cm; the clean graph improves and the 30 % run is at its clean ATE."""
+    import math
+
+    from evaluation.experiments.localization_ate import run_episode, with_overrides
+
+    rec, config = _recorded(5011)
+    assert config.planar.turn_chi2 > 0
+    off = with_overrides(config, ["planar.turn_chi2=0"])
+    gt = rec.poses
+    steps = _odometry(config, rec)
+    s = steps[390]
+    err = se2_between(se2_between(gt[389], gt[390]), s.delta)
+    err[2] = float(wrap_angle(err[2]))
+    assert abs(err[2]) > 0.15 and s.health.turn_offset is not None
+    np.testing.assert_allclose(s.health.turn_offset, err, atol=0.03)
+    assert abs(err[2]) < 1.5 * math.sqrt(s.covariance[2, 2])
+    # rare: three of the 474 checked steps are widened (390, and 401 / 421 alike)
+    assert sum(st.health.turn_offset is not None for st in steps) <= 5
+    res = {}
+    for name, c in (("on", config), ("off", off)):
+        # the experiment's own draws (seed 5, episode 11)
+        trajs, _, kept, _, _ = run_episode(
+            rec, c, [0.1, 0.3], np.random.default_rng([5, 11, 99]), graph_only=True
+        )
+        assert kept["pose_graph_out30"] == 0, (name, kept)
+        clean = ate(trajs["pose_graph"], gt).rmse
+        res[name] = (clean, ate(trajs["pose_graph_out30"], gt).rmse / clean)
+    assert res["off"][1] > 1.5 and res["on"][1] <= 1.2, res
+    assert res["on"][0] < res["off"][0] - 0.02, res

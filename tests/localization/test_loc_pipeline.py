@@ -237,3 +237,33 @@ def test_step_heading_scale_scales_the_steps_heading_variance_in_the_graph(
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(LocalizationConfigError):
             LocalizerConfig(graph={"step_heading_scale": bad})
+
+
+def test_the_turn_checks_widening_is_added_after_the_heading_scale(
+    box_episode: Episode,
+) -> None:
+    """A step the planar turn check widened (``HealthReport.turn_offset`` d) enters the
+    graph as ``S (Σ − d dᵀ) S + d dᵀ``: the scale applies to the step's own covariance, and
+    the widening, the step's measured offset, stays whole."""
+    from localization.pipeline import make_odometry
+
+    ep = box_episode
+    config = LocalizerConfig(
+        mode="pose_graph", loop={"enabled": False}, graph={"step_heading_scale": 0.25}
+    )
+    odo = make_odometry(config, ep.camera)
+    steps = [odo.step(ep.depths[k], ep.odometry[k - 1] if k else np.zeros(3)) for k in range(3)]
+    d = np.array([0.03, -0.02, 0.2])
+    widened = replace(
+        steps[2],
+        covariance=steps[2].covariance + np.outer(d, d),
+        health=replace(steps[2].health, turn_disagreement=0.2, turn_offset=d),
+    )
+    loc = Localizer(config, ep.camera, ep.poses[0])
+    for k, st in enumerate([*steps[:2], widened]):
+        loc.step_odometry(st, ep.odometry[k - 1] if k else np.zeros(3))
+    assert loc.graph is not None
+    got = loc.graph._step_covs.view()[1]
+    s = np.array([1.0, 1.0, 0.5])
+    np.testing.assert_allclose(got, steps[2].covariance * np.outer(s, s) + np.outer(d, d))
+    assert got[2, 2] > d[2] ** 2
