@@ -792,7 +792,7 @@ class PlanarScanOdometry:
         spread = _normal_spread(scan)
         hp, pp = self.health_params, self.params
         walls = pp.wall_sigma > 0
-        phi = wall_direction(scan, pp.wall_min_concentration) if walls or pp.turn_chi2 else None
+        phi = wall_direction(scan, pp.wall_min_concentration) if walls or pp.turn_chi2 > 0 else None
         if not self._started:
             if phi is not None and walls:
                 self._wall_update(self._pose, 0.0, phi)

@@ -647,8 +647,9 @@ ACTUATION_RESTART_SETTING: dict[str, float] = {"restart_below": 0.95}
 #: held three keyframes placed by a fallback turn 0.22 rad off, the registration snapped back
 #: to the older ones, 0.21 rad off as a step at σθ 0.027), which the graph cannot tell from
 #: a wrong step. Consecutive frames' wall directions measure the turn itself (on four houses
-#: to 5 mm rms of the step's heading error); a step that disagrees gets its covariance
-#: widened by the frame-to-frame registration's offset (nineteenth session, docs/results).
+#: to 4.9 mrad rms of the step's heading error); a step that disagrees gets its covariance
+#: widened by the frame-to-frame registration's offset. All 200 episodes: 5011 0.127 ->
+#: 0.052 m, its 30 % run 1.77x -> 1.00x (twentieth session, docs/results).
 ACTUATION_TURN_SETTING: dict[str, float] = {"turn_chi2": 10.83}
 
 

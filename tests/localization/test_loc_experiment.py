@@ -302,6 +302,24 @@ def _odometry(config: LocalizerConfig, rec: Recording) -> list[OdometryStep]:
     return [odo.step(d, rec.odometry[k] if k else np.zeros(3)) for k, d in enumerate(rec.depth)]
 
 
+def _outlier_run(
+    rec: Recording, config: LocalizerConfig, house: int, fractions: list[float], fraction: float
+) -> tuple[float, float]:
+    """The experiment's graph-only episode of ``rec`` with its own draws for ``house`` (rng
+    ``[seed, episode, 99]``) and false closures at ``fractions``: the clean graph's ATE and
+    the ``fraction`` run's ATE over it. Asserts that run keeps no false closure."""
+    from evaluation.experiments.localization_ate import run_episode
+
+    seed, episode = divmod(house, 1000)
+    trajs, _, kept, _, _ = run_episode(
+        rec, config, fractions, np.random.default_rng([seed, episode, 99]), graph_only=True
+    )
+    key = f"pose_graph_out{round(fraction * 100)}"
+    assert kept[key] == 0, kept
+    clean = ate(trajs["pose_graph"], rec.poses).rmse
+    return clean, float(ate(trajs[key], rec.poses).rmse / clean)
+
+
 def _replay(
     config: LocalizerConfig,
     rec: Recording,
@@ -753,7 +771,7 @@ def test_restarted_registration_leaves_the_neighbouring_minimum_of_a_turned_gues
     (``loop={"restart_below": 0.95}``, the experiment's setting), those of the revisit are
     within their covariance of the truth, the clean graph is better by more than a
     centimetre and the 30 % run is at its clean ATE."""
-    from evaluation.experiments.localization_ate import run_episode, with_overrides
+    from evaluation.experiments.localization_ate import with_overrides
 
     rec, config = _recorded(4006)
     assert config.loop.restart_below > 0
@@ -772,15 +790,10 @@ def test_restarted_registration_leaves_the_neighbouring_minimum_of_a_turned_gues
     assert not revisit(wrong_on), wrong_on
     # 1 against 7 under the nineteenth session's code
     assert len(wrong_on) < len(wrong_off), (wrong_on, wrong_off)
-    res = {}
-    for name, c in (("on", config), ("off", off)):
-        # the experiment's own draws (seed 4, episode 6)
-        trajs, _, kept, _, _ = run_episode(
-            rec, c, [0.1, 0.3], np.random.default_rng([4, 6, 99]), graph_only=True
-        )
-        assert kept["pose_graph_out30"] == 0, (name, kept)
-        clean = ate(trajs["pose_graph"], gt).rmse
-        res[name] = (clean, ate(trajs["pose_graph_out30"], gt).rmse / clean)
+    res = {
+        name: _outlier_run(rec, c, 4006, [0.1, 0.3], 0.3)
+        for name, c in (("on", config), ("off", off))
+    }
     assert res["on"][0] < res["off"][0] - 0.01 and res["on"][1] <= 1.2, res
 
 
@@ -798,7 +811,6 @@ def test_a_step_on_the_reported_turn_keeps_its_heading_variance_in_the_graph(
     The scaled variant is the earlier code's ``Localizer._heading_scaled``, patched in."""
     import math
 
-    from evaluation.experiments.localization_ate import run_episode
     from localization import pipeline
     from localization.odometry import SOURCE_PRIOR
 
@@ -809,14 +821,7 @@ def test_a_step_on_the_reported_turn_keeps_its_heading_variance_in_the_graph(
     err = wrap_angle(se2_between(se2_between(gt[392], gt[393]), s393.delta)[2])
     assert s393.source == SOURCE_PRIOR and abs(err) > 2.5 * math.sqrt(s393.covariance[2, 2])
 
-    def ratio() -> float:
-        trajs, _, kept, _, _ = run_episode(
-            rec, config, [0.1], np.random.default_rng([4, 17, 99]), graph_only=True
-        )
-        assert kept["pose_graph_out10"] == 0, kept
-        return float(ate(trajs["pose_graph_out10"], gt).rmse / ate(trajs["pose_graph"], gt).rmse)
-
-    on = ratio()
+    on = _outlier_run(rec, config, 4017, [0.1], 0.1)[1]
 
     def every_step_scaled(self: Localizer, cov: np.ndarray, source: str) -> np.ndarray:
         f = self.config.graph.step_heading_scale
@@ -824,7 +829,7 @@ def test_a_step_on_the_reported_turn_keeps_its_heading_variance_in_the_graph(
         return np.asarray(cov * np.outer(s, s), dtype=np.float64)
 
     monkeypatch.setattr(pipeline.Localizer, "_heading_scaled", every_step_scaled)
-    scaled = ratio()
+    scaled = _outlier_run(rec, config, 4017, [0.1], 0.1)[1]
     assert scaled > 2 and on <= 1.2, (scaled, on)
 
 
@@ -842,7 +847,7 @@ def test_a_step_that_catches_up_earlier_frames_is_widened_by_the_turn_check() ->
     error to 2 cm; the clean graph improves and the 30 % run is at its clean ATE."""
     import math
 
-    from evaluation.experiments.localization_ate import run_episode, with_overrides
+    from evaluation.experiments.localization_ate import with_overrides
 
     rec, config = _recorded(5011)
     assert config.planar.turn_chi2 > 0
@@ -857,14 +862,9 @@ def test_a_step_that_catches_up_earlier_frames_is_widened_by_the_turn_check() ->
     assert abs(err[2]) < 1.5 * math.sqrt(s.covariance[2, 2])
     # rare: three of the 474 checked steps are widened (390, and 401 / 421 alike)
     assert sum(st.health.turn_offset is not None for st in steps) <= 5
-    res = {}
-    for name, c in (("on", config), ("off", off)):
-        # the experiment's own draws (seed 5, episode 11)
-        trajs, _, kept, _, _ = run_episode(
-            rec, c, [0.1, 0.3], np.random.default_rng([5, 11, 99]), graph_only=True
-        )
-        assert kept["pose_graph_out30"] == 0, (name, kept)
-        clean = ate(trajs["pose_graph"], gt).rmse
-        res[name] = (clean, ate(trajs["pose_graph_out30"], gt).rmse / clean)
+    res = {
+        name: _outlier_run(rec, c, 5011, [0.1, 0.3], 0.3)
+        for name, c in (("on", config), ("off", off))
+    }
     assert res["off"][1] > 1.5 and res["on"][1] <= 1.2, res
     assert res["on"][0] < res["off"][0] - 0.02, res

@@ -31,17 +31,25 @@ def depths() -> tuple[CameraModel, list[np.ndarray]]:
     return cam, [world.render_depth(p, cam) for p in POSES]
 
 
-def _catch_up(
-    cam: CameraModel, depths: list[np.ndarray], chi2: float, pose_error: float = 0.2
-) -> tuple[PlanarScanOdometry, OdometryStep, OdometryStep]:
-    """Frames 0–2 on the true motions, the odometry's pose turned by ``pose_error`` (rad)
-    after frame 1 while its map stays right — what a fallback step 0.2 rad off leaves once
-    the map's older keyframes outweigh its own — so frame 2's registration onto the map
-    catches the error up: its step is ``pose_error`` off as a relative motion."""
+def _turned(
+    cam: CameraModel, depths: list[np.ndarray], chi2: float, pose_error: float
+) -> tuple[PlanarScanOdometry, OdometryStep]:
+    """Frames 0–1 on the true motions, then the odometry's pose turned by ``pose_error``
+    (rad) while its map stays right — what a fallback step 0.2 rad off leaves once the map's
+    older keyframes outweigh its own; the odometry and frame 1's step."""
     odo = PlanarScanOdometry(cam, params=PlanarParams(turn_chi2=chi2), noise=NOISE)
     odo.step(depths[0], np.zeros(3))
     s1 = odo.step(depths[1], se2_between(POSES[0], POSES[1]))
     odo._pose = odo._pose + np.array([0.0, 0.0, pose_error])
+    return odo, s1
+
+
+def _catch_up(
+    cam: CameraModel, depths: list[np.ndarray], chi2: float, pose_error: float = 0.2
+) -> tuple[PlanarScanOdometry, OdometryStep, OdometryStep]:
+    """:func:`_turned`, then frame 2, whose registration onto the map catches the error up:
+    its step is ``pose_error`` off as a relative motion."""
+    odo, s1 = _turned(cam, depths, chi2, pose_error)
     s2 = odo.step(depths[2], se2_between(POSES[1], POSES[2]))
     return odo, s1, s2
 
@@ -98,10 +106,7 @@ def test_without_a_usable_previous_scan_the_offset_is_the_heading_alone(
     depths: tuple[CameraModel, list[np.ndarray]],
 ) -> None:
     cam, d = depths
-    odo = PlanarScanOdometry(cam, params=PlanarParams(turn_chi2=10.83), noise=NOISE)
-    odo.step(d[0], np.zeros(3))
-    odo.step(d[1], se2_between(POSES[0], POSES[1]))
-    odo._pose = odo._pose + np.array([0.0, 0.0, 0.2])
+    odo, _ = _turned(cam, d, 10.83, 0.2)
     # the previous frame's direction stays, its scan is too small to register onto
     last = odo._last_scan
     assert last is not None
