@@ -33,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError, PipelineError
-from semreg.online.config import OnlineConfig
+from semreg.online.config import DEFAULT_EGO_KIND, OnlineConfig
 from semreg.online.mapper import MAPPER_STAGES, OnlineRegionMapper, RegionClassifierLike, RegionMap
 
 log = logging.getLogger(__name__)
@@ -168,7 +168,7 @@ def make_spec(
     localization: str = "pose_graph",
     image_size: int = 128,
     seed: int = 0,
-    ego: str = "projection_soft",
+    ego: str = DEFAULT_EGO_KIND.value,
     ambiguity: float | None = None,
     online: OnlineConfig | None = None,
     explorer: dict[str, Any] | None = None,
@@ -205,7 +205,7 @@ def run_episode(
     image_size: int = 128,
     seed: int = 0,
     *,
-    ego: str = "projection_soft",
+    ego: str = DEFAULT_EGO_KIND.value,
     ambiguity: float | None = None,
     classifier: RegionClassifierLike | None = None,
     online: OnlineConfig | None = None,

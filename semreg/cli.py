@@ -25,6 +25,7 @@ _SUBAPPS: list[tuple[str, str, str]] = [
     ("semreg.sim.cli", "app", "sim"),
     ("semreg.data.cli", "app", "dataset"),
     ("semreg.classify.cli", "app", "classify"),
+    ("semreg.mapper.cli", "app", "mapper"),
 ]
 # Explicit registry of top-level commands: (module, function, command name).
 _COMMANDS: list[tuple[str, str, str]] = [

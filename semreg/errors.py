@@ -44,6 +44,10 @@ class ClassifierError(SemregError):
     """Region classifier misuse: bad images, empty batches, mismatched checkpoints."""
 
 
+class MapperError(SemregError):
+    """Neural ego-mapper misuse: bad images or depth, mismatched checkpoints or configs."""
+
+
 class ExploreError(SemregError):
     """Exploration misuse: bad goals or maps."""
 

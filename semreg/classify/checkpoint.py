@@ -38,6 +38,7 @@ __all__ = [
     "current_appearance_version",
     "load_checkpoint",
     "save_checkpoint",
+    "validate_payload",
 ]
 
 CHECKPOINT_FORMAT = "semreg.classify"
@@ -67,13 +68,18 @@ def current_appearance_version() -> str | None:
     return None if value is None else str(value)
 
 
-def save_checkpoint(path: str | os.PathLike[str], payload: dict[str, Any]) -> Path:
-    """Write ``payload`` (the keys listed in the module docstring, without format fields)
-    atomically to ``path``; returns the path."""
+def stamped(payload: dict[str, Any]) -> dict[str, Any]:
+    """``payload`` with the format fields; ClassifierError if a field is missing."""
     missing = [k for k in _REQUIRED if k not in payload]
     if missing:
         raise ClassifierError(f"checkpoint payload lacks {missing}")
-    data = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, **payload}
+    return {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, **payload}
+
+
+def save_checkpoint(path: str | os.PathLike[str], payload: dict[str, Any]) -> Path:
+    """Write ``payload`` (the keys listed in the module docstring, without format fields)
+    atomically to ``path``; returns the path."""
+    data = stamped(payload)
     dest = Path(path)
     with atomic_path(dest) as tmp:
         torch.save(data, tmp)
@@ -95,6 +101,16 @@ def load_checkpoint(
         data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise FormatError(f"{p} is not a readable classifier checkpoint: {exc}") from exc
+    return validate_payload(data, str(p), expect_backbone)
+
+
+def validate_payload(
+    data: Any, source: str = "checkpoint", expect_backbone: str | None = None
+) -> dict[str, Any]:
+    """Check a checkpoint dict (format, version, fields, label set, text features) as read
+    from ``source`` and return it with ``meta_json`` decoded into ``meta``; the errors of
+    :func:`load_checkpoint`."""
+    p = source
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise FormatError(f"{p} is not a semreg classifier checkpoint")
     if data.get("format_version") != CHECKPOINT_VERSION:

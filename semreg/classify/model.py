@@ -255,8 +255,9 @@ class RegionClassifier(nn.Module):
             raise ClassifierError(f"backbone {name.value!r} gave no prompt features")
         return cls(model, enc, prompts, "openclip", tau=tau)
 
-    def save(self, path: str | os.PathLike[str], meta: dict[str, Any] | None = None) -> Path:
-        """Write a versioned checkpoint atomically (see :mod:`semreg.classify.checkpoint`)."""
+    def payload(self, meta: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The checkpoint's plain-data content (see :mod:`semreg.classify.checkpoint`),
+        weights copied; :meth:`from_payload` rebuilds the classifier from it."""
         from semreg.classify.checkpoint import current_appearance_version
 
         merged = {**self.meta, **(meta or {})}
@@ -264,7 +265,7 @@ class RegionClassifier(nn.Module):
         if appearance is None:
             appearance = current_appearance_version()
         appearance = None if appearance is None else str(appearance)
-        payload = {
+        return {
             "labels": list(self.labels),
             "prompts": list(self.prompts),
             "text_source": self.text_source,
@@ -277,7 +278,10 @@ class RegionClassifier(nn.Module):
             "appearance_version": appearance,
             "meta_json": json.dumps(merged, sort_keys=True, default=str),
         }
-        return save_checkpoint(path, payload)
+
+    def save(self, path: str | os.PathLike[str], meta: dict[str, Any] | None = None) -> Path:
+        """Write a versioned checkpoint atomically (see :mod:`semreg.classify.checkpoint`)."""
+        return save_checkpoint(path, self.payload(meta))
 
     @classmethod
     def load(
@@ -285,11 +289,19 @@ class RegionClassifier(nn.Module):
     ) -> RegionClassifier:
         """Load a checkpoint written by :meth:`save` (CPU, eval mode)."""
         data = load_checkpoint(path, expect_backbone=expect_backbone)
+        return cls.from_payload(data, source=str(path))
+
+    @classmethod
+    def from_payload(cls, data: dict[str, Any], source: str = "checkpoint") -> RegionClassifier:
+        """Rebuild from a checked :meth:`payload` (``meta`` parsed, as
+        :func:`~semreg.classify.checkpoint.load_checkpoint` returns it); CPU, eval mode."""
         backbone = build_backbone(data["backbone"], **data["backbone_config"])
         try:
             backbone.load_state_dict(data["state_dict"])
         except RuntimeError as exc:
-            raise ClassifierError(f"{path}: weights do not fit the backbone config: {exc}") from exc
+            raise ClassifierError(
+                f"{source}: weights do not fit the backbone config: {exc}"
+            ) from exc
         clf = cls(
             backbone,
             data["text_features"],

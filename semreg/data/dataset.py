@@ -161,7 +161,11 @@ class RegionDataset(Dataset[dict[str, Any]]):
         return out
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        r = self.raw(index)
+        return self.item_from_raw(index, self.raw(index))
+
+    def item_from_raw(self, index: int, r: dict[str, NDArray[Any]]) -> dict[str, Any]:
+        """The item of ``index`` built from its :meth:`raw` arrays ``r`` (noise, resizing,
+        tensors; see the class docstring)."""
         rgb = r["rgb"]
         depth = r["depth"]
         if self._noise is not None:

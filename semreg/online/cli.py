@@ -16,7 +16,7 @@ from typing import Annotated
 
 import typer
 
-from semreg.online.config import FusionKind, LocalizationMode
+from semreg.online.config import DEFAULT_EGO_KIND, FusionKind, LocalizationMode
 
 app = typer.Typer(
     name="online",
@@ -62,9 +62,9 @@ def map_command(
     ego: Annotated[
         str,
         typer.Option(
-            "--ego", help="Ego mapper: projection_soft | projection_argmax | scene_label."
+            "--ego", help="Ego mapper: neural | projection_soft | projection_argmax | scene_label."
         ),
-    ] = "projection_soft",
+    ] = DEFAULT_EGO_KIND.value,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace the run already in --out.")
     ] = False,

@@ -77,15 +77,23 @@ class FusionKind(_ResolvableEnum):
 class EgoMapperKind(_ResolvableEnum):
     """Which egocentric mapper turns an observation into an ego map.
 
+    ``neural`` runs the learned mapper (:class:`semreg.mapper.NeuralMapper`, checkpoint
+    ``EgoMapperConfig.checkpoint``), which splits one view into regions;
     ``projection_soft`` paints the classifier's distribution over the depth-visible cells;
     ``projection_argmax`` paints its one-hot argmax (the seed's first baseline row);
     ``scene_label`` paints the frame's one label over the visible frustum (scene-classifier
     baseline).
     """
 
+    NEURAL = "neural"
     PROJECTION_SOFT = "projection_soft"
     PROJECTION_ARGMAX = "projection_argmax"
     SCENE_LABEL = "scene_label"
+
+
+#: The ego mapper the pipeline, the episode runner, the demo and ``semreg map`` use unless
+#: told otherwise: the best measured one (docs/results/mapper.md, online comparison).
+DEFAULT_EGO_KIND = EgoMapperKind.PROJECTION_SOFT
 
 
 class _Section(BaseModel):
@@ -113,7 +121,7 @@ class ClassifierConfig(_Section):
 class EgoMapperConfig(_Section):
     """Egocentric map: L x L cells of ``resolution`` metres, agent bottom-centre facing up."""
 
-    kind: EgoMapperKind = EgoMapperKind.PROJECTION_SOFT
+    kind: EgoMapperKind = DEFAULT_EGO_KIND
     map_size: int = Field(default=EGO_MAP_SIZE, gt=2)
     resolution: float = Field(default=MAP_RESOLUTION, gt=0.0)
     #: Heights (m above the floor) of points counted as obstacles.
@@ -121,6 +129,8 @@ class EgoMapperConfig(_Section):
     obstacle_high: float = 1.50
     #: Row/column subsampling of the depth image for the projection (1 = every pixel).
     depth_stride: int = Field(default=1, ge=1)
+    #: Checkpoint of the ``neural`` mapper: ``"embedded"`` (shipped) or a file path.
+    checkpoint: str = "embedded"
 
     @field_validator("kind", mode="before")
     @classmethod

@@ -31,6 +31,7 @@ from typing import Any
 
 from semreg._io import atomic_write_json
 from semreg.errors import PipelineError
+from semreg.online.config import DEFAULT_EGO_KIND
 
 log = logging.getLogger(__name__)
 
@@ -229,7 +230,7 @@ def run_map(
     localization: str = "pose_graph",
     image_size: int = 128,
     seed: int = 0,
-    ego: str = "projection_soft",
+    ego: str = DEFAULT_EGO_KIND.value,
     overwrite: bool = False,
     classifier: Any = None,
     progress: Callable[[int, int], None] | None = None,

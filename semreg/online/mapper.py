@@ -485,6 +485,16 @@ def build_ego_mapper(config: OnlineConfig) -> EgoMapper:
     )
     k = camera_intrinsics(config)
     kind = EgoMapperKind.resolve(e.kind)
+    if kind is EgoMapperKind.NEURAL:
+        from semreg.mapper.neural import NeuralMapper
+
+        mapper = NeuralMapper.from_pretrained(e.checkpoint, intrinsics=k)
+        if mapper.map_size != e.map_size or abs(mapper.resolution - e.resolution) > 1e-9:
+            raise PipelineError(
+                f"the mapper checkpoint makes {mapper.map_size}² maps of {mapper.resolution} m "
+                f"cells; the config asks for {e.map_size}² of {e.resolution} m"
+            )
+        return mapper
     if kind is EgoMapperKind.PROJECTION_SOFT:
         return ProjectionMapper(k, soft=True, **kwargs)
     if kind is EgoMapperKind.PROJECTION_ARGMAX:

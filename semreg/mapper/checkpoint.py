@@ -1,0 +1,153 @@
+"""Versioned, atomic mapper checkpoints (one ``torch.save`` file, ``weights_only`` loadable).
+
+Fields::
+
+    format             "semreg.mapper"
+    format_version     MAPPER_CHECKPOINT_VERSION
+    labels             the label tuple the region channels follow
+    appearance_version semreg.sim.APPEARANCE_VERSION of the training data (or None)
+    config_json        the MapperConfig (JSON)
+    state_dict         the network's weights, classifier tower excluded (float16 or float32)
+    classifier         the injected classifier's own checkpoint payload (its weights as the
+                       mapper used them: frozen = as shipped, finetuned = as trained), or None
+    meta_json          JSON: training config, dataset, history, metrics
+
+A checkpoint is self-contained: the mapper never needs the classifier file it was trained
+with. Readers refuse another format or version, another label set, a config that does not
+validate, weights that do not fit the config, and an appearance version other than the
+simulator's (``check_appearance``), each with :class:`~semreg.errors.FormatError`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from semreg._io import atomic_path
+from semreg.classify.checkpoint import current_appearance_version, stamped, validate_payload
+from semreg.errors import FormatError, MapperError
+from semreg.labels import LABELS
+from semreg.mapper.config import MapperConfig
+from semreg.mapper.model import RegionMapperNet
+
+__all__ = [
+    "MAPPER_CHECKPOINT_FORMAT",
+    "MAPPER_CHECKPOINT_VERSION",
+    "load_mapper_checkpoint",
+    "save_mapper_checkpoint",
+]
+
+MAPPER_CHECKPOINT_FORMAT = "semreg.mapper"
+MAPPER_CHECKPOINT_VERSION = 1
+_REQUIRED = ("labels", "appearance_version", "config_json", "state_dict", "classifier", "meta_json")
+_CLASSIFIER_PREFIX = "classifier."
+
+
+def save_mapper_checkpoint(
+    path: str | os.PathLike[str],
+    net: RegionMapperNet,
+    meta: dict[str, Any] | None = None,
+    half: bool = False,
+    appearance_version: str | None = None,
+) -> Path:
+    """Write ``net`` atomically to ``path``; ``half`` stores floating weights as float16
+    (the shipped checkpoint: half the bytes, outputs within float16 rounding)."""
+    state = {
+        k: v.detach().clone()
+        for k, v in net.state_dict().items()
+        if not k.startswith(_CLASSIFIER_PREFIX)
+    }
+    clf_payload = None
+    if net.classifier is not None:
+        clf_payload = stamped(net.classifier.payload())  # type: ignore[operator]
+    if half:
+        state = _halved(state)
+        if clf_payload is not None:
+            clf_payload["state_dict"] = _halved(clf_payload["state_dict"])
+    appearance = (
+        appearance_version if appearance_version is not None else (current_appearance_version())
+    )
+    data = {
+        "format": MAPPER_CHECKPOINT_FORMAT,
+        "format_version": MAPPER_CHECKPOINT_VERSION,
+        "labels": list(LABELS),
+        "appearance_version": appearance,
+        "config_json": net.config.model_dump_json(),
+        "state_dict": state,
+        "classifier": clf_payload,
+        "meta_json": json.dumps(meta or {}, sort_keys=True, default=str),
+    }
+    dest = Path(path)
+    with atomic_path(dest) as tmp:
+        torch.save(data, tmp)
+    return dest
+
+
+def _halved(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+
+
+def load_mapper_checkpoint(
+    path: str | os.PathLike[str], check_appearance: bool = True
+) -> tuple[RegionMapperNet, dict[str, Any]]:
+    """Read a checkpoint → (network in eval mode, float32 on CPU; meta dict)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"mapper checkpoint {p} does not exist")
+    try:
+        data = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise FormatError(f"{p} is not a readable mapper checkpoint: {exc}") from exc
+    if not isinstance(data, dict) or data.get("format") != MAPPER_CHECKPOINT_FORMAT:
+        raise FormatError(f"{p} is not a semreg mapper checkpoint")
+    if data.get("format_version") != MAPPER_CHECKPOINT_VERSION:
+        raise FormatError(
+            f"{p} has mapper checkpoint format_version {data.get('format_version')!r}; "
+            f"this semreg reads {MAPPER_CHECKPOINT_VERSION}"
+        )
+    missing = [k for k in _REQUIRED if k not in data]
+    if missing:
+        raise FormatError(f"{p} lacks mapper checkpoint fields {missing}")
+    if tuple(data["labels"]) != LABELS:
+        raise FormatError(f"{p} maps labels {tuple(data['labels'])}, not semreg's {LABELS}")
+    here = current_appearance_version()
+    theirs = data["appearance_version"]
+    if check_appearance and here is not None and theirs is not None and str(theirs) != here:
+        raise FormatError(
+            f"{p} was trained on simulator appearance {theirs}, this simulator renders "
+            f"appearance {here}; retrain the mapper (docs/mapper.md)"
+        )
+    try:
+        config = MapperConfig.model_validate_json(data["config_json"])
+    except Exception as exc:
+        raise FormatError(f"{p} has an invalid mapper config: {exc}") from exc
+    if config.num_classes != len(LABELS):
+        raise FormatError(f"{p} has {config.num_classes} region channels, not {len(LABELS)}")
+    classifier = None
+    if data["classifier"] is not None:
+        from semreg.classify.model import RegionClassifier
+
+        payload = validate_payload(data["classifier"], f"{p} (embedded classifier)")
+        classifier = RegionClassifier.from_payload(payload, source=f"{p} (embedded classifier)")
+    elif config.injects:
+        raise FormatError(f"{p} injects classifier features but carries no classifier")
+    try:
+        meta = json.loads(data["meta_json"])
+    except (TypeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{p} has malformed meta_json") from exc
+    try:
+        net = RegionMapperNet(config, classifier)
+    except MapperError as exc:
+        raise FormatError(f"{p}: {exc}") from exc
+    state = {k: v.float() if v.is_floating_point() else v for k, v in data["state_dict"].items()}
+    if classifier is not None:
+        state.update({_CLASSIFIER_PREFIX + k: v for k, v in net.classifier.state_dict().items()})  # type: ignore[union-attr]
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as exc:
+        raise FormatError(f"{p}: weights do not fit the mapper config: {exc}") from exc
+    return net.eval(), meta

@@ -1,0 +1,203 @@
+"""NeuralMapper: the trained network behind the :class:`~semreg.online.ego.EgoMapper` protocol.
+
+Output (2 + C, L, L) float32, agent in cell ``(L - 1, L // 2)`` facing up, 5 cm cells:
+
+* channel 0: occupancy probability (sigmoid of the occupancy logit);
+* channel 1: explored probability where it reaches ``explored_threshold``, 0 elsewhere, so
+  the fusion's visibility weight is the network's confidence and cells it does not claim
+  carry no evidence;
+* channels 2..: the region distribution (softmax) on explored cells, summing to one there;
+  zero outside them (no region mass where nothing was seen).
+
+Inputs are the stream's RGB-D: RGB is resized to the network's square input (bilinear,
+antialiased), depth by nearest neighbour (so a missing return never blends into a valid
+one); the stream's camera must have the trained field of view and square pixels. Depth
+that is NaN, ±inf or negative is read as "no return" (0), as a depth camera reports holes;
+other bad input raises :class:`~semreg.errors.MapperError` before anything runs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+
+from semreg.errors import MapperError
+from semreg.geometry import Intrinsics
+from semreg.mapper.checkpoint import load_mapper_checkpoint
+from semreg.mapper.model import RegionMapperNet
+
+__all__ = ["NeuralMapper", "shipped_mapper_path"]
+
+_SHIPPED = {"embedded": "mapper_embedded.pt"}
+
+
+def shipped_mapper_path(name: str = "embedded") -> Path:
+    """Path of a mapper checkpoint shipped in ``semreg/assets`` (may be absent)."""
+    if name not in _SHIPPED:
+        raise MapperError(f"no shipped mapper {name!r}; known: {sorted(_SHIPPED)}")
+    return Path(str(resources.files("semreg.assets").joinpath(_SHIPPED[name])))
+
+
+def sanitize_depth(depth: NDArray[Any]) -> NDArray[np.float32]:
+    """(H, W) float32 metres with NaN, ±inf and negative values set to 0 (no return)."""
+    d = np.asarray(depth, dtype=np.float32)
+    bad = ~np.isfinite(d) | (d < 0)
+    return np.where(bad, np.float32(0.0), d) if bad.any() else d
+
+
+class NeuralMapper:
+    """Ego mapper running a :class:`RegionMapperNet` on one RGB-D frame (module docstring).
+
+    Args:
+        net: the trained network (put in eval mode).
+        intrinsics: the stream's camera; its field of view must match the network's.
+        threads: torch intra-op threads for inference (None = leave torch's setting).
+    """
+
+    feature_levels: tuple[str, ...] = ()
+
+    def __init__(self, net: RegionMapperNet, intrinsics: Intrinsics, threads: int | None = None):
+        cfg = net.config
+        if abs(intrinsics.fx - intrinsics.fy) > 1e-6 * intrinsics.fx:
+            raise MapperError(
+                f"the mapper needs square pixels, got fx={intrinsics.fx}, fy={intrinsics.fy}"
+            )
+        hfov = math.degrees(2.0 * math.atan(intrinsics.width / (2.0 * intrinsics.fx)))
+        if intrinsics.width != intrinsics.height or abs(hfov - cfg.hfov_deg) > 0.5:
+            raise MapperError(
+                f"the mapper was trained for a square {cfg.hfov_deg:.1f}° camera; the stream is "
+                f"{intrinsics.width}x{intrinsics.height} at {hfov:.1f}°"
+            )
+        self.net = fused_for_inference(net)
+        self.config = cfg
+        self.intrinsics = intrinsics
+        self.map_size = cfg.map_size
+        self.resolution = cfg.resolution
+        self.num_classes = cfg.num_classes
+        self.threads = threads
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        name_or_path: str | os.PathLike[str] = "embedded",
+        intrinsics: Intrinsics | None = None,
+        threads: int | None = None,
+    ) -> NeuralMapper:
+        """Load the shipped checkpoint (``"embedded"``) or a checkpoint file; ``intrinsics``
+        default to the trained camera at its trained image size."""
+        if isinstance(name_or_path, str) and name_or_path in _SHIPPED:
+            path = shipped_mapper_path(name_or_path)
+            if not path.is_file():
+                raise MapperError(
+                    f"the shipped {name_or_path!r} mapper is missing at {path}; train one with "
+                    "`semreg mapper train` (docs/mapper.md)"
+                )
+        else:
+            path = Path(name_or_path)
+        net, _ = load_mapper_checkpoint(path)
+        c = net.config
+        k = intrinsics or Intrinsics.from_hfov(c.image_size, c.image_size, c.hfov_deg)
+        return cls(net, k, threads=threads)
+
+    # ------------------------------------------------------------------ inputs
+    def _tensors(
+        self, rgb: NDArray[np.uint8], depth: NDArray[np.floating]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        k = self.intrinsics
+        r = np.asarray(rgb)
+        if r.dtype != np.uint8 or r.ndim != 3 or r.shape[2] != 3:
+            raise MapperError(f"rgb must be (H, W, 3) uint8, got {r.shape} {r.dtype}")
+        d = np.asarray(depth)
+        if d.ndim == 3 and d.shape[2] == 1:
+            d = d[..., 0]
+        if not np.issubdtype(d.dtype, np.floating):
+            raise MapperError(f"depth must be floating-point metres, got dtype {d.dtype}")
+        if r.shape[:2] != (k.height, k.width) or d.shape != (k.height, k.width):
+            raise MapperError(
+                f"rgb {r.shape[:2]} and depth {d.shape} must both be the camera's "
+                f"{k.height}x{k.width}"
+            )
+        s = self.config.image_size
+        rgb_t = torch.from_numpy(np.ascontiguousarray(r)).permute(2, 0, 1)[None].float() / 255.0
+        depth_t = torch.from_numpy(np.ascontiguousarray(sanitize_depth(d)))[None, None]
+        if (k.height, k.width) != (s, s):
+            rgb_t = F.interpolate(
+                rgb_t, size=(s, s), mode="bilinear", align_corners=False, antialias=True
+            ).clamp_(0.0, 1.0)
+            depth_t = F.interpolate(depth_t, size=(s, s), mode="nearest")
+        return rgb_t, depth_t
+
+    # ------------------------------------------------------------------ the protocol
+    def predict_batch(self, rgb: torch.Tensor, depth: torch.Tensor) -> NDArray[np.float32]:
+        """rgb (B, 3, S, S) float [0, 1], depth (B, 1, S, S) metres → (B, 2 + C, L, L) ego
+        maps (module docstring)."""
+        old = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        try:
+            with torch.inference_mode():
+                geo, reg = self.net(rgb, depth)
+                return ego_maps_from_logits(geo, reg, self.config.explored_threshold)
+        finally:
+            if self.threads is not None:
+                torch.set_num_threads(old)
+
+    def __call__(
+        self,
+        rgb: NDArray[np.uint8],
+        depth: NDArray[np.float32],
+        region_proba: NDArray[np.float32],
+        features: Mapping[str, NDArray[np.float32]] | None = None,
+    ) -> NDArray[np.float32]:
+        """See :meth:`semreg.online.ego.EgoMapper.__call__`. ``region_proba`` (the
+        pipeline's frame distribution) is validated but not used: the network carries its
+        own classifier tower, so the map never depends on which classifier the pipeline
+        runs."""
+        from semreg.online.ego import check_region_proba
+
+        check_region_proba(region_proba, self.num_classes)
+        rgb_t, depth_t = self._tensors(rgb, depth)
+        return self.predict_batch(rgb_t, depth_t)[0]
+
+
+def fused_for_inference(net: RegionMapperNet) -> RegionMapperNet:
+    """An eval-mode copy of ``net`` with every BatchNorm folded into the convolution before
+    it (same outputs to float rounding, fewer passes over the feature maps); ``net`` itself
+    is left as it is, so a network in training can be wrapped."""
+    import copy
+
+    from torch import nn
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    out = copy.deepcopy(net).eval()
+    for module in out.modules():
+        if not isinstance(module, nn.Sequential):
+            continue
+        for i in range(len(module) - 1):
+            conv, bn = module[i], module[i + 1]
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                module[i] = fuse_conv_bn_eval(conv, bn)
+                module[i + 1] = nn.Identity()
+    return out
+
+
+def ego_maps_from_logits(
+    geometry: torch.Tensor, regions: torch.Tensor, explored_threshold: float
+) -> NDArray[np.float32]:
+    """(B, 2, L, L) and (B, C, L, L) logits → (B, 2 + C, L, L) float32 ego maps."""
+    occ = torch.sigmoid(geometry[:, 0])
+    expl = torch.sigmoid(geometry[:, 1])
+    seen = expl >= explored_threshold
+    expl = torch.where(seen, expl, torch.zeros_like(expl))
+    probs = torch.softmax(regions.float(), dim=1) * seen[:, None]
+    out = torch.cat([occ[:, None], expl[:, None], probs], dim=1)
+    return out.numpy().astype(np.float32, copy=False)
