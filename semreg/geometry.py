@@ -200,13 +200,39 @@ def depth_to_camera_points(
 
 
 def camera_to_base(
-    points_cam: ArrayLike, camera_height: float = DEFAULT_CAMERA_HEIGHT
+    points_cam: ArrayLike, camera_height: float = DEFAULT_CAMERA_HEIGHT, pitch: float = 0.0
 ) -> NDArray[np.float32]:
-    """Camera-frame points (N, 3) → base frame (x forward, y left, z up from the floor)."""
+    """Camera-frame points (N, 3) → base frame (x forward, y left, z up from the floor).
+
+    ``pitch`` (radians, positive = optical axis tilted down towards the floor) rotates the
+    camera about the base's y axis; 0 is a level camera looking along base +x.
+    """
     p = np.asarray(points_cam, dtype=np.float32)
     if p.ndim != 2 or p.shape[1] != 3:
         raise GeometryError(f"points must be (N, 3), got {p.shape}")
-    return np.stack([p[:, 2], -p[:, 0], camera_height - p[:, 1]], axis=1)
+    if not math.isfinite(pitch):
+        raise GeometryError(f"pitch must be finite, got {pitch}")
+    level = np.stack([p[:, 2], -p[:, 0], -p[:, 1]], axis=1)
+    if pitch != 0.0:
+        c, s = np.float32(math.cos(pitch)), np.float32(math.sin(pitch))
+        x, z = level[:, 0].copy(), level[:, 2].copy()
+        level[:, 0] = c * x + s * z
+        level[:, 2] = -s * x + c * z
+    level[:, 2] += np.float32(camera_height)
+    return level
+
+
+def base_from_camera_matrix(
+    camera_height: float = DEFAULT_CAMERA_HEIGHT, pitch: float = 0.0
+) -> FloatArray:
+    """The 4 x 4 rigid transform camera (OpenCV) → base of :func:`camera_to_base`."""
+    t = np.zeros((4, 4))
+    t[0, 2], t[1, 0], t[2, 1], t[3, 3] = 1.0, -1.0, -1.0, 1.0
+    c, s = math.cos(pitch), math.sin(pitch)
+    rot_y = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    t[:3, :3] = rot_y @ t[:3, :3]
+    t[2, 3] = camera_height
+    return t
 
 
 def base_to_world(points_base: ArrayLike, pose: ArrayLike) -> NDArray[np.float64]:
@@ -318,6 +344,7 @@ def project_depth_to_egocentric(
     obstacle_height: tuple[float, float] = (0.10, 1.50),
     max_depth: float = MAX_DEPTH,
     stride: int = 1,
+    pitch: float = 0.0,
 ) -> NDArray[np.float32]:
     """Top-down projection of a depth image into an egocentric (2, L, L) grid.
 
@@ -325,6 +352,7 @@ def project_depth_to_egocentric(
     the floor falls), channel 1 is explored (1 where any valid point at or below the obstacle
     band's top falls, i.e. floor or obstacle). Values are 0/1 float32. Agent at the bottom
     centre facing up (see module docstring); points outside the L x L window are dropped.
+    ``pitch`` (radians, positive down) is the camera's tilt (:func:`camera_to_base`).
     """
     lo, hi = obstacle_height
     if not lo < hi:
@@ -332,6 +360,7 @@ def project_depth_to_egocentric(
     base = camera_to_base(
         depth_to_camera_points(depth, intrinsics, max_depth=max_depth, stride=stride),
         camera_height,
+        pitch,
     )
     row, col = base_to_ego_cell(base[:, 0], base[:, 1], map_size, resolution)
     inside = (row >= 0) & (row < map_size) & (col >= 0) & (col < map_size)

@@ -11,6 +11,7 @@ Strategies are named by Enums with a ``resolve(str)`` class method.
 from __future__ import annotations
 
 import json
+import math
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from semreg.geometry import (
     EGO_MAP_SIZE,
     MAP_RESOLUTION,
     MAX_DEPTH,
+    Intrinsics,
 )
 from semreg.labels import NUM_CLASSES
 
@@ -93,15 +95,53 @@ class _Section(BaseModel):
 
 
 class CameraConfig(_Section):
-    """Pinhole camera of the observation stream (square pixels, principal point centred);
-    ``width``/``height`` in pixels, ``hfov_deg`` degrees, ``camera_height`` metres above the
-    floor, ``max_depth`` metres. Observations of another size are refused."""
+    """Pinhole camera of the observation stream and its mount on the robot.
+
+    ``width``/``height`` in pixels (any aspect ratio). The intrinsics are either the full
+    pinhole ``fx``, ``fy``, ``cx``, ``cy`` (pixels, semreg's convention: pixel centres at
+    integer + 0.5, so a centred principal point is ``width / 2``; set all four) or, when they
+    are None, the shorthand ``hfov_deg`` (square pixels, principal point at the centre).
+    The mount: ``camera_height`` metres above the floor, ``camera_pitch_deg`` degrees of tilt
+    (positive = looking down), ``max_depth`` metres. Observations of another size are refused.
+    """
 
     width: int = Field(default=DEFAULT_IMAGE_SIZE, gt=0)
     height: int = Field(default=DEFAULT_IMAGE_SIZE, gt=0)
     hfov_deg: float = Field(default=DEFAULT_HFOV_DEG, gt=0.0, lt=180.0)
+    fx: float | None = Field(default=None, gt=0.0)
+    fy: float | None = Field(default=None, gt=0.0)
+    cx: float | None = None
+    cy: float | None = None
     camera_height: float = Field(default=DEFAULT_CAMERA_HEIGHT, gt=0.0)
+    camera_pitch_deg: float = Field(default=0.0, gt=-90.0, lt=90.0)
     max_depth: float = Field(default=MAX_DEPTH, gt=0.0)
+
+    @model_validator(mode="after")
+    def _pinhole(self) -> CameraConfig:
+        given = [v is not None for v in (self.fx, self.fy, self.cx, self.cy)]
+        if any(given) and not all(given):
+            raise ValueError("set all of fx, fy, cx, cy (or none, to use hfov_deg)")
+        for name in ("fx", "fy", "cx", "cy"):
+            v = getattr(self, name)
+            if v is not None and not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v}")
+        return self
+
+    @property
+    def has_pinhole(self) -> bool:
+        """Whether the full pinhole intrinsics are set (else ``hfov_deg`` defines them)."""
+        return self.fx is not None
+
+    def intrinsics(self) -> Intrinsics:
+        """The camera's :class:`~semreg.geometry.Intrinsics` (pixels, width x height)."""
+        if self.fx is None or self.fy is None or self.cx is None or self.cy is None:
+            return Intrinsics.from_hfov(self.width, self.height, self.hfov_deg)
+        return Intrinsics(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
+
+    @property
+    def pitch(self) -> float:
+        """The mount's pitch in radians (positive down)."""
+        return math.radians(self.camera_pitch_deg)
 
 
 class ClassifierConfig(_Section):

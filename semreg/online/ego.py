@@ -100,7 +100,8 @@ class ProjectionMapper:
     Parameters are plain: the camera ``intrinsics`` and ``camera_height`` (m), the ego map
     ``map_size`` (L) and ``resolution`` (m), ``num_classes`` (C), ``soft`` (paint the
     distribution, else its one-hot argmax), ``obstacle_height`` (low, high) metres above the
-    floor counted as obstacles, ``max_depth`` (m) and the depth subsampling ``stride``.
+    floor counted as obstacles, ``max_depth`` (m), the depth subsampling ``stride`` and the
+    camera's ``pitch`` (radians, positive down).
     """
 
     feature_levels: tuple[str, ...] = ()
@@ -116,6 +117,7 @@ class ProjectionMapper:
         obstacle_height: tuple[float, float] = (0.10, 1.50),
         max_depth: float = MAX_DEPTH,
         stride: int = 1,
+        pitch: float = 0.0,
     ) -> None:
         if map_size < 3 or map_size % 2 != 1:
             raise PipelineError(f"map_size must be an odd integer >= 3, got {map_size}")
@@ -132,6 +134,7 @@ class ProjectionMapper:
         self.obstacle_height = (float(obstacle_height[0]), float(obstacle_height[1]))
         self.max_depth = float(max_depth)
         self.stride = int(stride)
+        self.pitch = float(pitch)
 
     def geometry(self, depth: NDArray[np.floating]) -> FloatMap:
         """(2, L, L) occupancy and explored (0/1) from the top-down depth projection."""
@@ -145,6 +148,7 @@ class ProjectionMapper:
             obstacle_height=self.obstacle_height,
             max_depth=self.max_depth,
             stride=self.stride,
+            pitch=self.pitch,
         )
 
     def paint(self, geometry: FloatMap, region_proba: NDArray[np.floating]) -> FloatMap:

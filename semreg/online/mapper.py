@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from semreg.errors import ConfigError, PipelineError
-from semreg.geometry import GridFrame, Intrinsics, as_pose, se2_compose
+from semreg.geometry import GridFrame, Intrinsics, as_pose, base_from_camera_matrix, se2_compose
 from semreg.labels import LABELS
 from semreg.online.config import (
     EgoMapperKind,
@@ -464,11 +464,8 @@ class OnlineRegionMapper:
 
 # ------------------------------------------------------------------------------------ helpers
 def camera_intrinsics(config: OnlineConfig) -> Intrinsics:
-    """Intrinsics of the configured camera (width/height must be set)."""
-    cam = config.camera
-    if cam.width is None or cam.height is None:
-        raise PipelineError("the camera's width and height are not known yet")
-    return Intrinsics.from_hfov(cam.width, cam.height, cam.hfov_deg)
+    """Intrinsics of the configured camera (full pinhole, or the hfov shorthand)."""
+    return config.camera.intrinsics()
 
 
 def build_ego_mapper(config: OnlineConfig) -> EgoMapper:
@@ -476,6 +473,7 @@ def build_ego_mapper(config: OnlineConfig) -> EgoMapper:
     e, cam = config.ego, config.camera
     kwargs: dict[str, Any] = dict(
         camera_height=cam.camera_height,
+        pitch=cam.pitch,
         map_size=e.map_size,
         resolution=e.resolution,
         num_classes=config.map.num_classes,
@@ -568,8 +566,16 @@ def localizer_factory(config: OnlineConfig) -> Any:
     from localization import CameraModel, Localizer, LocalizerConfig
 
     k = camera_intrinsics(config)
+    cam = config.camera
     camera = CameraModel(
-        k.width, k.height, k.fx, k.fy, k.cx, k.cy, float(config.camera.camera_height)
+        k.width,
+        k.height,
+        k.fx,
+        k.fy,
+        k.cx,
+        k.cy,
+        float(cam.camera_height),
+        T_base_cam=base_from_camera_matrix(cam.camera_height, cam.pitch),
     )
     try:
         loc_config = LocalizerConfig(mode=mode.value, **dict(config.localization.options))
