@@ -54,3 +54,24 @@ class FormatError(SemregError):
 
 class PipelineError(SemregError):
     """Online pipeline misuse: malformed observations, output folders already used."""
+
+
+class MissingExtraError(SemregError):
+    """An optional part was asked for but its extra (e.g. ``ros``, ``rerun``) is not installed."""
+
+
+class RosError(SemregError):
+    """A ROS bag cannot be read as asked: missing topic, unsupported encoding, unpaired or
+    out-of-order frames, a truncated or foreign file. The message names the file and topic."""
+
+
+class BagTopicError(RosError):
+    """A topic the reader needs is not in the bag (the message lists the topics it has)."""
+
+
+class BagEncodingError(RosError):
+    """An image encoding or compressed format the reader does not decode."""
+
+
+class BagSyncError(RosError):
+    """Stamps out of order, images of different sizes, or frames without odometry."""
