@@ -255,9 +255,7 @@ def camera_info_k(k: Intrinsics) -> NDArray[np.float64]:
 
 def camera_info_p(k: Intrinsics) -> NDArray[np.float64]:
     """The row-major ROS projection matrix P (12,) of a monocular camera ``k``."""
-    return np.array(
-        [k.fx, 0.0, k.cx - 0.5, 0.0, 0.0, k.fy, k.cy - 0.5, 0.0, 0.0, 0.0, 1.0, 0.0]
-    )
+    return np.array([k.fx, 0.0, k.cx - 0.5, 0.0, 0.0, k.fy, k.cy - 0.5, 0.0, 0.0, 0.0, 1.0, 0.0])
 
 
 # ------------------------------------------------------------------------------------ poses

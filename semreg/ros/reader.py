@@ -147,8 +147,8 @@ class BagReader:
         self.path = p
         self.rgb_topic, self.depth_topic = rgb_topic, depth_topic
         self.info_topic, self.odom_topic, self.gt_topic = info_topic, odom_topic, gt_topic
-        self._pair_tol = int(round(pair_tolerance_s * 1e9))
-        self._odom_tol = int(round(odom_tolerance_s * 1e9))
+        self._pair_tol = round(pair_tolerance_s * 1e9)
+        self._odom_tol = round(odom_tolerance_s * 1e9)
         self._missing = missing_odometry
         self._frames = (odom_frame.strip("/"), base_frame.strip("/"))
         self.topics: dict[str, str] = {}
@@ -175,7 +175,9 @@ class BagReader:
         except SemregError:
             raise
         except Exception as exc:  # rosbags' own reader errors: a truncated or foreign file
-            raise RosError(f"{self.path}: cannot read the bag ({type(exc).__name__}: {exc})") from exc
+            raise RosError(
+                f"{self.path}: cannot read the bag ({type(exc).__name__}: {exc})"
+            ) from exc
 
     def _connections(self, reader: Any, topic: str, types: tuple[str, ...]) -> list[Any]:
         conns = [c for c in reader.connections if c.topic == topic]
@@ -290,12 +292,16 @@ class BagReader:
         for tf in msg.transforms:
             if tf.header.frame_id.strip("/") == parent and tf.child_frame_id.strip("/") == child:
                 t = tf.transform
-                out.append((messages.stamp_ns(tf.header), messages.pose2d_of(t.translation, t.rotation)))
+                out.append(
+                    (messages.stamp_ns(tf.header), messages.pose2d_of(t.translation, t.rotation))
+                )
         return out
 
     def _track(self, st: list[int], poses: list[NDArray[np.float64]], where: str) -> PoseTrack:
         if not st:
-            raise BagSyncError(f"{where}: no odometry samples ({self._frames[0]} → {self._frames[1]})")
+            raise BagSyncError(
+                f"{where}: no odometry samples ({self._frames[0]} → {self._frames[1]})"
+            )
         s = np.asarray(st, np.int64)
         check_monotonic(s, where)
         return PoseTrack(s, np.stack(poses))
@@ -326,7 +332,9 @@ class BagReader:
         except SemregError:
             raise
         except Exception as exc:
-            raise RosError(f"{self.path}: cannot read the bag ({type(exc).__name__}: {exc})") from exc
+            raise RosError(
+                f"{self.path}: cannot read the bag ({type(exc).__name__}: {exc})"
+            ) from exc
 
     def _iterate(self) -> Iterator[dict[str, Any]]:
         plan = self.plan

@@ -134,7 +134,9 @@ class BagWriter:
     # ----------------------------------------------------------------------------- messages
     def _header(self, stamp: int, frame_id: str) -> Any:
         t = self._store.types
-        time = t["builtin_interfaces/msg/Time"](sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
+        time = t["builtin_interfaces/msg/Time"](
+            sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000
+        )
         fields: dict[str, Any] = {"stamp": time, "frame_id": frame_id}
         if self.storage == "ros1":
             fields["seq"] = self.num_frames
@@ -198,7 +200,9 @@ class BagWriter:
         return t["nav_msgs/msg/Odometry"](
             header=self._header(stamp, "odom"),
             child_frame_id="base_link",
-            pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=self._pose_fields(pose), covariance=cov),
+            pose=t["geometry_msgs/msg/PoseWithCovariance"](
+                pose=self._pose_fields(pose), covariance=cov
+            ),
             twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov.copy()),
         )
 
@@ -214,7 +218,7 @@ class BagWriter:
         """Write one frame at ``stamp`` seconds (> the previous frame's): ``rgb`` (H, W, 3)
         uint8, ``depth`` (H, W[, 1]) float32 metres, ``odom_pose`` (3,) base_link in odom
         (x m, y m, θ rad), ``gt_pose`` (3,) true pose in the world frame (optional)."""
-        ns = int(round(float(stamp) * 1e9))
+        ns = round(float(stamp) * 1e9)
         if ns <= self._last_stamp or ns < 0:
             raise RosError(f"stamps must increase and be >= 0, got {stamp} s after the last")
         a_rgb = np.asarray(rgb)

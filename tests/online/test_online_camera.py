@@ -11,6 +11,7 @@ import pytest
 from semreg.errors import ConfigError
 from semreg.geometry import Intrinsics, base_from_camera_matrix, base_to_ego_cell
 from semreg.online.config import CameraConfig, OnlineConfig
+from semreg.online.ego import ProjectionMapper
 from semreg.online.mapper import build_ego_mapper, camera_intrinsics, localizer_factory
 
 CAM_H = 0.6
@@ -55,6 +56,7 @@ def test_off_centre_intrinsics_put_the_floor_on_its_cells(pitch_deg: float) -> N
     hit = depth > 0
     assert hit.sum() > 100
     mapper = build_ego_mapper(cfg)
+    assert isinstance(mapper, ProjectionMapper)
     geo = mapper.geometry(depth)
     L = mapper.map_size
     r, c = base_to_ego_cell(fl[hit][:, 0], fl[hit][:, 1], L, mapper.resolution)
@@ -66,6 +68,7 @@ def test_off_centre_intrinsics_put_the_floor_on_its_cells(pitch_deg: float) -> N
     assert geo[0].sum() == 0
     # The hfov shorthand (square pixels, centred) of the same size misplaces it.
     wrong = build_ego_mapper(cfg.updated(camera={"fx": None, "fy": None, "cx": None, "cy": None}))
+    assert isinstance(wrong, ProjectionMapper)
     assert not np.array_equal(wrong.geometry(depth)[1] > 0.5, expected)
 
 
@@ -77,7 +80,9 @@ def test_pitched_mount_reaches_the_localiser() -> None:
     assert localizer_factory(cfg) is not None
     t = base_from_camera_matrix(1.25, math.radians(15))
     # The optical axis points forward and down by the pitch.
-    np.testing.assert_allclose(t[:3, 2], [math.cos(math.radians(15)), 0, -math.sin(math.radians(15))])
+    np.testing.assert_allclose(
+        t[:3, 2], [math.cos(math.radians(15)), 0, -math.sin(math.radians(15))]
+    )
 
 
 @pytest.mark.parametrize(
