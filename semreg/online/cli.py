@@ -30,10 +30,47 @@ _MODES = "|".join(m.value for m in LocalizationMode)
 
 
 def map_command(
-    house_seed: Annotated[int, typer.Option("--house-seed", help="Seed of the simulated house.")],
     out: Annotated[
         Path, typer.Option("--out", help="Output folder (refused if it already holds a run).")
     ],
+    house_seed: Annotated[
+        int | None, typer.Option("--house-seed", help="Seed of the simulated house.")
+    ] = None,
+    bag: Annotated[
+        Path | None,
+        typer.Option("--bag", help="Map a ROS 1 / ROS 2 (sqlite3, MCAP) bag instead."),
+    ] = None,
+    rgb_topic: Annotated[str, typer.Option("--rgb-topic", help="Bag: colour images.")] = (
+        "/camera/color/image_raw"
+    ),
+    depth_topic: Annotated[
+        str, typer.Option("--depth-topic", help="Bag: depth registered to the colour camera.")
+    ] = "/camera/aligned_depth_to_color/image_raw",
+    info_topic: Annotated[str, typer.Option("--info-topic", help="Bag: CameraInfo.")] = (
+        "/camera/color/camera_info"
+    ),
+    odom_topic: Annotated[
+        str, typer.Option("--odom-topic", help="Bag: nav_msgs/Odometry, or /tf.")
+    ] = "/odom",
+    strict_odometry: Annotated[
+        bool,
+        typer.Option(
+            "--strict-odometry", help="Bag: refuse frames without odometry instead of skipping."
+        ),
+    ] = False,
+    camera_height: Annotated[
+        float, typer.Option("--camera-height", help="Bag: camera height above the floor (m).")
+    ] = 1.25,
+    camera_pitch: Annotated[
+        float, typer.Option("--camera-pitch", help="Bag: camera tilt, degrees (+ = down).")
+    ] = 0.0,
+    map_size: Annotated[
+        int, typer.Option("--map-size", min=3, help="Bag: global map side (5 cm cells).")
+    ] = 801,
+    rerun: Annotated[
+        str | None,
+        typer.Option("--rerun", help="Log every step to rerun: a PATH.rrd, or 'spawn'."),
+    ] = None,
     fusion: Annotated[
         str, typer.Option("--fusion", help=f"Global-map fusion strategy: {_FUSIONS}.")
     ] = "dirichlet",
@@ -69,13 +106,49 @@ def map_command(
         bool, typer.Option("--overwrite", help="Replace the run already in --out.")
     ] = False,
 ) -> None:
-    """Explore house HOUSE_SEED for STEPS steps while mapping its regions online; write the
-    region map (.semreg file and PNG with legend), uncertainty map, trajectory plot, metrics
-    (maskAcc, ovrAcc, IoU, ECE, ATE/RPE, coverage, per-stage timings) and the config used."""
+    """Explore house HOUSE_SEED for STEPS steps while mapping its regions online, or map the
+    recorded ROS bag BAG; write the region map (.semreg file and PNG with legend),
+    uncertainty map, trajectory plot, metrics (maskAcc, ovrAcc, IoU, ECE, ATE/RPE, coverage,
+    per-stage timings; a bag run has no ground-truth metrics but TUM trajectories and a
+    map_server export) and the config used."""
     from tqdm import tqdm
 
+    if (house_seed is None) == (bag is None):
+        raise typer.BadParameter("give exactly one of --house-seed and --bag")
+    if bag is not None:
+        from semreg.ros.mapping import map_bag
+
+        with tqdm(desc=f"map {bag.name}", unit="frame") as bar:
+
+            def progress_bag(done: int, total: int) -> None:
+                bar.total = total
+                bar.update(done - bar.n)
+
+            res = map_bag(
+                bag,
+                out,
+                rgb_topic=rgb_topic,
+                depth_topic=depth_topic,
+                info_topic=info_topic,
+                odom_topic=odom_topic,
+                missing_odometry="raise" if strict_odometry else "skip",
+                fusion=fusion,
+                localization=localization,
+                ego=ego,
+                camera_height=camera_height,
+                camera_pitch_deg=camera_pitch,
+                map_size=map_size,
+                overwrite=overwrite,
+                progress=progress_bag,
+                rerun=rerun,
+            )
+        s = res.summary
+        typer.echo(f"mapped {s['frames']} frames (skipped {s['skipped']})")
+        typer.echo(f"wrote {len(res.files)} files to {out} in {res.wall_time_s:.0f} s")
+        return
     from semreg.online.demo import run_map
 
+    assert house_seed is not None
     with tqdm(total=steps, desc=f"map house {house_seed}", unit="step") as bar:
 
         def progress(done: int, total: int) -> None:
@@ -93,6 +166,7 @@ def map_command(
             ego=ego,
             overwrite=overwrite,
             progress=progress,
+            rerun=rerun,
         )
     typer.echo(result.table)
     typer.echo(f"wrote {len(result.files)} files to {out} in {result.wall_time_s:.0f} s")
@@ -111,6 +185,14 @@ def demo_command(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace a previous demo run in --out.")
     ] = False,
+    rerun: Annotated[
+        bool | None,
+        typer.Option(
+            "--rerun/--no-rerun",
+            help="Save a rerun recording (<run>.rrd) per run; default: when rerun-sdk is "
+            "installed.",
+        ),
+    ] = None,
 ) -> None:
     """Map an unseen house clean and with seed_noisy noise, each with odometry and pose-graph
     localisation; write region/uncertainty/trajectory figures, the metrics table (Markdown +
@@ -118,6 +200,7 @@ def demo_command(
     from tqdm import tqdm
 
     from semreg.online.demo import DEMO_HOUSE_SEED, DEMO_RUNS, run_demo
+    from semreg.viz.rerun_log import rerun_available
 
     total = steps * len(DEMO_RUNS)
     with tqdm(total=total, desc="demo", unit="step") as bar:
@@ -136,6 +219,7 @@ def demo_command(
             house_seed=DEMO_HOUSE_SEED if house_seed is None else house_seed,
             overwrite=overwrite,
             progress=progress,
+            rerun=rerun_available() if rerun is None else rerun,
         )
     typer.echo(result.table)
     typer.echo(f"wrote {len(result.files)} files to {out} in {result.wall_time_s:.0f} s")

@@ -129,6 +129,7 @@ def run_demo(
     classifier: Any = None,
     progress: ProgressFn | None = None,
     threads: int | None = 1,
+    rerun: bool = False,
 ) -> DemoResult:
     """Run the demo episodes and write their outputs (see the module docstring).
 
@@ -136,7 +137,8 @@ def run_demo(
     (500 steps, 128²) keep the four runs within a few minutes on 2 CPU cores.
     ``progress(run_name, done, total)`` is called after every step; ``threads`` torch
     threads during the run (:func:`torch_threads`). Returns a :class:`DemoResult`; the
-    Markdown table is also in ``metrics.md``.
+    Markdown table is also in ``metrics.md``. ``rerun`` also logs every step of each run to
+    ``<run>.rrd`` (the ``rerun`` extra; :mod:`semreg.viz.rerun_log`).
     """
     with torch_threads(threads):
         return _run_demo(
@@ -150,6 +152,7 @@ def run_demo(
             overwrite,
             classifier,
             progress,
+            rerun,
         )
 
 
@@ -164,6 +167,7 @@ def _run_demo(
     overwrite: bool,
     classifier: Any,
     progress: ProgressFn | None,
+    rerun: bool = False,
 ) -> DemoResult:
     from evaluation import report
     from evaluation.episodes import run_episode
@@ -183,6 +187,7 @@ def _run_demo(
         cb = None
         if progress is not None:
             cb = _bind(progress, tag)
+        logger = _rerun_logger(d / f"{tag}.rrd" if rerun else None, f"semreg demo {tag}")
         res = run_episode(
             house_seed,
             steps=steps,
@@ -193,8 +198,12 @@ def _run_demo(
             seed=seed,
             classifier=classifier,
             progress=cb,
+            on_step=None if logger is None else logger.log_step,
         )
         files.extend(write_episode_outputs(res, d, tag))
+        if logger is not None:
+            files.append(d / f"{tag}.rrd")
+            logger.close(res.mapper)
         rows.append({"run": tag, **res.summary()})
         specs.append({"run": tag, **res.spec.model_dump(mode="json")})
         results.append(res)
@@ -234,14 +243,21 @@ def run_map(
     classifier: Any = None,
     progress: Callable[[int, int], None] | None = None,
     threads: int | None = 1,
+    rerun: str | Path | None = None,
 ) -> DemoResult:
     """One mapping episode (what ``semreg map`` runs): writes the same files as one demo
-    run (tag ``map``) plus ``metrics.md/json``, ``config.json`` and the manifest."""
+    run (tag ``map``) plus ``metrics.md/json``, ``config.json`` and the manifest;
+    ``rerun`` (a ``.rrd`` path or ``"spawn"``) logs every step to rerun."""
     from evaluation import report
     from evaluation.episodes import run_episode
 
     t0 = time.perf_counter()
+    if rerun is not None:
+        from semreg.viz.rerun_log import check_rerun_target
+
+        check_rerun_target(rerun)
     d = prepare_out_dir(out_dir, overwrite)
+    logger = _rerun_logger(rerun, f"semreg map {house_seed}")
     with torch_threads(threads):
         res = run_episode(
             house_seed,
@@ -254,7 +270,10 @@ def run_map(
             ego=ego,
             classifier=classifier,
             progress=progress,
+            on_step=None if logger is None else logger.log_step,
         )
+    if logger is not None:
+        logger.close(res.mapper)
     files = write_episode_outputs(res, d, "map")
     rows = [{"run": "map", **res.summary()}]
     table = report.write_tables(rows, d, "metrics")
@@ -293,6 +312,15 @@ def torch_threads(n: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def _rerun_logger(target: str | Path | None, name: str) -> Any:
+    """A :class:`semreg.viz.rerun_log.RerunLogger` for ``target`` (None: no logging)."""
+    if target is None:
+        return None
+    from semreg.viz.rerun_log import RerunLogger
+
+    return RerunLogger(target, name=name)
 
 
 def _bind(progress: ProgressFn, tag: str) -> Callable[[int, int], None]:

@@ -65,7 +65,8 @@ def _raw_image(msg: Any, dtype: str, channels: int, where: str) -> NDArray[Any]:
             f"{where}: image {w}x{h} with step {step} needs {step * h} bytes, has {data.size}"
         )
     rows = data[: step * h].reshape(h, step)[:, :row]
-    img = np.ascontiguousarray(rows).view(dt).reshape(h, w, channels)
+    # A copy: the message buffer is read-only, and torch wants writable arrays downstream.
+    img = rows.copy().view(dt).reshape(h, w, channels)
     return img.astype(dt.newbyteorder("="), copy=False)
 
 

@@ -89,3 +89,48 @@ def show(
     console.print(table)
     for p in (res.region_map_png, res.views_png, res.ground_truth_npz, res.stats_json):
         console.print(f"wrote {p}")
+
+
+@app.command("record")
+def record(
+    house_seed: int = typer.Option(..., "--house-seed", min=0, help="Seed of the house."),
+    out: Annotated[Path, typer.Option("--out", help="The bag to write (must not exist).")] = Path(
+        "episode_bag"
+    ),
+    steps: int = typer.Option(500, "--steps", min=1, help="Observations to record."),
+    image_size: int = typer.Option(128, "--image-size", min=16, help="Square image side."),
+    noise: str = typer.Option(
+        "none", "--noise", callback=_check_noise, help="none | actuation_only | seed_noisy."
+    ),
+    seed: int = typer.Option(0, "--seed", min=0, help="Simulator and explorer seed."),
+    rate_hz: float = typer.Option(10.0, "--rate", min=0.001, help="Frames per second."),
+    storage: str = typer.Option("mcap", "--storage", help="mcap | sqlite3 | ros1 (.bag)."),
+    depth_format: str = typer.Option(
+        "32FC1", "--depth-format", help="32FC1 (exact metres) | 16UC1 (millimetres)."
+    ),
+) -> None:
+    """Explore house HOUSE_SEED (as `semreg map --house-seed`) and write the episode as a ROS
+    bag: colour, aligned depth, camera info, odometry (/odom) and the true pose
+    (/ground_truth/pose), readable by Foxglove, RViz and `semreg map --bag`."""
+    from tqdm import tqdm
+
+    from semreg.ros.record import record_episode
+
+    with tqdm(total=steps, desc=f"record house {house_seed}", unit="step") as bar:
+
+        def progress(done: int, total: int) -> None:
+            bar.update(done - bar.n)
+
+        res = record_episode(
+            out,
+            house_seed,
+            steps,
+            noise=noise,
+            image_size=image_size,
+            seed=seed,
+            rate_hz=rate_hz,
+            storage=storage,
+            depth_format=depth_format,
+            progress=progress,
+        )
+    Console().print(f"wrote {res.frames} frames to {res.path}")

@@ -1,0 +1,141 @@
+"""``semreg sim record`` → ``semreg map --bag`` end to end on a 30-step episode: the bag
+holds the episode, and mapping it repeats the direct run (map and trajectory)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from typer.testing import CliRunner
+
+from semreg.errors import BagTopicError, PipelineError, RosError
+from semreg.geometry import Intrinsics
+from semreg.online.cli import app as online_app
+from semreg.ros import BagReader
+from semreg.sim.cli import app as sim_app
+
+STEPS, SIZE, HOUSE = 30, 48, 1007
+
+
+def _needs_classifier() -> None:
+    from semreg.classify.model import shipped_checkpoint_path
+
+    if not shipped_checkpoint_path("embedded").is_file():
+        pytest.skip("the shipped embedded classifier checkpoint is not built yet")
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    _needs_classifier()
+    from semreg.ros.record import record_episode
+
+    out = tmp_path_factory.mktemp("rec") / "bag"
+    return record_episode(out, HOUSE, STEPS, image_size=SIZE)
+
+
+def test_recorded_bag_holds_the_episode(recorded: Any) -> None:
+    reader = BagReader(recorded.path)
+    assert len(reader) == recorded.frames == STEPS
+    assert reader.intrinsics == Intrinsics.from_hfov(SIZE, SIZE, 90.0)
+    assert reader.plan.gt_poses is not None
+    np.testing.assert_allclose(
+        reader.plan.gt_poses, recorded.episode.trajectories["ground_truth"], atol=1e-12
+    )
+    assert set(reader.topics) >= {
+        "/camera/color/image_raw",
+        "/camera/aligned_depth_to_color/image_raw",
+        "/camera/color/camera_info",
+        "/odom",
+        "/ground_truth/pose",
+    }
+
+
+def _agreement(direct: Any, bag: Any) -> tuple[float, int]:
+    """Fraction of the direct run's explored cells whose argmax the bag run's map shares
+    (the two maps lie on one world lattice, with different extents)."""
+    ra = direct.region_map(crop=True)
+    rb = bag.region_map(crop=False)
+    rr, cc = np.nonzero(ra.explored)
+    rc = rb.frame.world_to_cell(ra.frame.cell_to_world(np.stack([rr, cc], axis=1)))
+    assert rb.frame.contains(rc).all()
+    same = ra.argmax[rr, cc] == rb.argmax[rc[:, 0], rc[:, 1]]
+    return float(same.mean()), int(rr.size)
+
+
+def test_map_bag_cli_repeats_the_direct_run(recorded: Any, tmp_path: Path) -> None:
+    from localization.trajectory import read_tum
+    from semreg.online import OnlineRegionMapper
+    from semreg.viz.rerun_log import ENTITY_PATHS, recorded_entity_paths
+
+    out = tmp_path / "map"
+    rrd = out / "live.rrd"
+    args = ["map", "--bag", str(recorded.path), "--out", str(out), "--map-size", "401"]
+    res = CliRunner().invoke(online_app, [*args, "--rerun", str(rrd)])
+    assert res.exit_code == 0, res.output
+    manifest = json.loads((out / "run.json").read_text())
+    for name in (
+        "region_map.png",
+        "uncertainty_map.png",
+        "trajectory_map.png",
+        "map.semreg",
+        "map_ros.pgm",
+        "map_ros.yaml",
+        "trajectory_estimate.tum",
+        "trajectory_ground_truth.tum",
+        "map.json",
+        "config.json",
+        "live.rrd",
+    ):
+        assert (out / name).stat().st_size > 0, name
+        assert name in manifest["files"], name
+    summary = json.loads((out / "map.json").read_text())
+    assert summary["frames"] == STEPS and summary["skipped"] == {"no_depth": 0, "no_odometry": 0}
+    direct = recorded.episode
+    stamps, est = read_tum(out / "trajectory_estimate.tum")
+    np.testing.assert_allclose(stamps, 1.0 + np.arange(STEPS) / 10.0, atol=1e-9)
+    assert np.abs(est[:, :2] - direct.trajectories["estimate"][:, :2]).max() < 1e-3
+    agree, cells = _agreement(direct.mapper, OnlineRegionMapper.load(out / "map.semreg"))
+    assert cells > 500 and agree >= 0.99
+    paths = recorded_entity_paths(rrd)
+    expected = {ENTITY_PATHS[k] for k in ("rgb", "depth", "ego", "regions", "uncertainty")}
+    expected |= {ENTITY_PATHS[k] for k in ("estimate", "ground_truth", "edges")}
+    assert expected <= paths, expected - paths
+
+
+def test_map_bag_refusals_leave_nothing(recorded: Any, tmp_path: Path) -> None:
+    out = tmp_path / "m"
+    res = CliRunner().invoke(
+        online_app,
+        ["map", "--bag", str(recorded.path), "--rgb-topic", "/nope", "--out", str(out)],
+    )
+    assert isinstance(res.exception, BagTopicError)
+    assert "/camera/color/image_raw" in str(res.exception)
+    assert not out.exists()
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "notes.txt").write_text("mine")
+    res = CliRunner().invoke(online_app, ["map", "--bag", str(recorded.path), "--out", str(used)])
+    assert isinstance(res.exception, PipelineError)
+    assert [p.name for p in used.iterdir()] == ["notes.txt"]
+    both = ["map", "--bag", str(recorded.path), "--house-seed", "3", "--out", str(out)]
+    assert CliRunner().invoke(online_app, both).exit_code != 0
+    assert not out.exists()
+
+
+def test_sim_record_cli_writes_a_bag_once(tmp_path: Path) -> None:
+    _needs_classifier()
+    bag = tmp_path / "b"
+    args = ["record", "--house-seed", "3", "--steps", "3", "--image-size", "32", "--out", str(bag)]
+    res = CliRunner().invoke(sim_app, args)
+    assert res.exit_code == 0, res.output
+    assert len(BagReader(bag)) == 3
+    before = sorted(p.name for p in bag.iterdir())
+    res = CliRunner().invoke(sim_app, args)
+    assert isinstance(res.exception, RosError)
+    assert sorted(p.name for p in bag.iterdir()) == before
