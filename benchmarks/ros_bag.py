@@ -51,7 +51,7 @@ def write_realsense_bag(path: Path, seconds: float, compressed: bool, seed: int 
     yy, xx = np.mgrid[0 : k.height, 0 : k.width]
     base = np.stack([xx % 256, yy % 256, (xx + yy) % 256], axis=-1).astype(np.int16)
     floor = (1.2 + 0.004 * yy).astype(np.float32)
-    n = int(round(seconds * 30))
+    n = round(seconds * 30)
 
     def header(ns: int, frame: str) -> Any:
         return t["std_msgs/msg/Header"](

@@ -208,18 +208,19 @@ class BagReader:
             gt_st: list[int] = []
             gt_pose: list[NDArray[np.float64]] = []
             first: dict[str, Any] = {}
-            ids = {id(c): name for name, cs in (("rgb", rgb), ("depth", depth)) for c in cs}
+            groups = (("rgb", rgb), ("depth", depth), ("info", info), ("odom", odom))
+            ids = {id(c): name for name, cs in (*groups, ("gt", gt)) for c in cs}
             for con, _, raw in reader.messages(connections=[*rgb, *depth, *info, *odom, *gt]):
-                name = ids.get(id(con))
-                if name is not None:
+                name = ids[id(con)]
+                if name in stamps:
                     stamps[name].append(_header_stamp(raw, self._ros2))
                     if name not in first:
                         first[name] = reader.deserialize(raw, con.msgtype)
-                elif con in info:
+                elif name == "info":
                     if k is None:
                         msg = reader.deserialize(raw, con.msgtype)
                         k = messages.intrinsics_from_camera_info(msg, self._where(con.topic))
-                elif con in odom:
+                elif name == "odom":
                     msg = reader.deserialize(raw, con.msgtype)
                     for st, pose in self._odom_samples(msg, con.msgtype):
                         odom_st.append(st)

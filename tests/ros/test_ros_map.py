@@ -139,3 +139,14 @@ def test_sim_record_cli_writes_a_bag_once(tmp_path: Path) -> None:
     res = CliRunner().invoke(sim_app, args)
     assert isinstance(res.exception, RosError)
     assert sorted(p.name for p in bag.iterdir()) == before
+
+
+def test_map_help_lists_the_bag_options() -> None:
+    res = CliRunner().invoke(online_app, ["map", "--help"])
+    assert res.exit_code == 0
+    for opt in ("--bag", "--rgb-topic", "--depth-topic", "--info-topic", "--odom-topic"):
+        assert opt in res.output, opt
+    for opt in ("--strict-odometry", "--camera-height", "--camera-pitch", "--rerun"):
+        assert opt in res.output, opt
+    res = CliRunner().invoke(sim_app, ["record", "--help"])
+    assert res.exit_code == 0 and "--house-seed" in res.output
