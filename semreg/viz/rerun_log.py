@@ -5,8 +5,8 @@ Every step on the ``step`` timeline (and ``stamp``, seconds, when the observatio
 ========================================  ==================================================
 entity path                               what
 ========================================  ==================================================
-``camera/rgb``                            the colour image
-``camera/depth``                          the depth image (metres)
+``camera/rgb``                            the colour image (JPEG, quality 90)
+``camera/depth``                          the depth image (millimetres, ``meter`` = 1000)
 ``map/ego``                               the ego map: label colours where explored,
                                           occupied cells dark grey
 ``map/regions``                           the global region map (argmax, label colours;
@@ -135,11 +135,12 @@ class RerunLogger:
         rr = self._rr
         stamp = obs.get("stamp")
         self._time(int(state.step), None if stamp is None else float(stamp))
-        self.rec.log(ENTITY_PATHS["rgb"], rr.Image(np.asarray(obs["rgb"])))
+        # JPEG colour and millimetre depth keep a 500-step recording in tens of MB, not
+        # hundreds (the images are most of it).
+        self.rec.log(ENTITY_PATHS["rgb"], rr.Image(np.asarray(obs["rgb"])).compress(90))
         depth = np.asarray(obs["depth"], dtype=np.float32)
-        self.rec.log(
-            ENTITY_PATHS["depth"], rr.DepthImage(depth.reshape(depth.shape[:2]), meter=1.0)
-        )
+        mm = np.clip(np.rint(depth.reshape(depth.shape[:2]) * 1000.0), 0, 65535)
+        self.rec.log(ENTITY_PATHS["depth"], rr.DepthImage(mm.astype(np.uint16), meter=1000.0))
         self.rec.log(ENTITY_PATHS["ego"], rr.Image(ego_map_image(state.ego_map)))
         self._estimate.append(np.asarray(state.pose, dtype=np.float64))
         self.rec.log(ENTITY_PATHS["estimate"], rr.LineStrips3D([_strip(np.stack(self._estimate))]))
