@@ -275,6 +275,8 @@ def run_map(
     if logger is not None:
         logger.close(res.mapper)
     files = write_episode_outputs(res, d, "map")
+    if logger is not None and logger.path is not None and logger.path.parent == d:
+        files.append(logger.path)
     rows = [{"run": "map", **res.summary()}]
     table = report.write_tables(rows, d, "metrics")
     atomic_write_json(d / "config.json", res.spec.model_dump(mode="json"))
