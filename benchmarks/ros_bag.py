@@ -169,17 +169,7 @@ def throughput(seconds: float, compressed: bool, workdir: Path) -> dict[str, Any
     }
 
 
-def agreement(house: int, steps: int, image_size: int, noise: str, workdir: Path) -> dict[str, Any]:
-    """Record an episode, map its bag, compare with the direct run."""
-    from semreg.ros.mapping import map_bag
-    from semreg.ros.record import record_episode
-
-    t0 = time.perf_counter()
-    rec = record_episode(workdir / f"bag_{noise}", house, steps, image_size=image_size, noise=noise)
-    t1 = time.perf_counter()
-    res = map_bag(rec.path, workdir / f"map_{noise}", map_size=1201)
-    t2 = time.perf_counter()
-    direct, bag = rec.episode.mapper, res.mapper
+def _compare(direct: Any, bag: Any) -> dict[str, Any]:
     ra, rb = direct.region_map(crop=True), bag.region_map(crop=False)
     rr, cc = np.nonzero(ra.explored)
     rc = rb.frame.world_to_cell(ra.frame.cell_to_world(np.stack([rr, cc], axis=1)))
@@ -188,16 +178,45 @@ def agreement(house: int, steps: int, image_size: int, noise: str, workdir: Path
     same = inside & (ra.argmax[rr, cc] == rb.argmax[rc[:, 0], rc[:, 1]])
     ea = direct.trajectories.as_arrays()["estimate"]
     eb = bag.trajectories.as_arrays()["estimate"]
+    d = np.hypot(*(ea[:, :2] - eb[:, :2]).T)
+    return {
+        "explored_cells": int(rr.size),
+        "argmax_agreement": float(same.mean()),
+        "trajectory_max_diff_m": float(d.max()),
+        "heading_max_diff_rad": float(np.abs(ea[:, 2] - eb[:, 2]).max()),
+        "first_step_over_1e-9_m": int(np.argmax(d > 1e-9)) if (d > 1e-9).any() else -1,
+    }
+
+
+def agreement(house: int, steps: int, image_size: int, noise: str, workdir: Path) -> dict[str, Any]:
+    """Record an episode, map its bag, compare with the direct run; and the control: the
+    bag mapped with the simulator's own odometry deltas instead of the differenced poses."""
+    from semreg.online import OnlineRegionMapper
+    from semreg.ros.mapping import bag_config, map_bag
+    from semreg.ros.record import record_episode
+
+    t0 = time.perf_counter()
+    rec = record_episode(workdir / f"bag_{noise}", house, steps, image_size=image_size, noise=noise)
+    t1 = time.perf_counter()
+    res = map_bag(rec.path, workdir / f"map_{noise}", map_size=1201)
+    t2 = time.perf_counter()
+    reader = BagReader(rec.path)
+    control = OnlineRegionMapper.from_config(
+        bag_config(reader, map_size=1201), initial_pose=reader.plan.odom_poses[0]
+    )
+    rounding = 0.0
+    for k, obs in enumerate(reader):
+        rounding = max(rounding, float(np.abs(obs["odometry"] - rec.odometry[k]).max()))
+        control.step({**obs, "odometry": rec.odometry[k]})
+    direct = rec.episode.mapper
     return {
         "house": house,
         "steps": int(rec.frames),
         "noise": noise,
         "image_size": image_size,
-        "explored_cells": int(rr.size),
-        "argmax_agreement": float(same.mean()),
-        "explored_equal": bool(int(rb.explored.sum()) == int(rr.size)),
-        "trajectory_max_diff_m": float(np.hypot(*(ea[:, :2] - eb[:, :2]).T).max()),
-        "heading_max_diff_rad": float(np.abs(ea[:, 2] - eb[:, 2]).max()),
+        "bag": _compare(direct, res.mapper),
+        "exact_odometry": _compare(direct, control),
+        "odometry_rounding_max": rounding,
         "record_s": t1 - t0,
         "map_bag_s": t2 - t1,
     }
@@ -211,6 +230,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--noise", nargs="+", default=["none", "actuation_only"])
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--no-throughput", action="store_true", help="only the agreement runs")
     args = ap.parse_args(argv)
     seconds, steps = (5.0, 60) if args.quick else (args.seconds, args.steps)
     import torch
@@ -219,7 +239,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     out: dict[str, Any] = {"throughput": [], "agreement": []}
     with tempfile.TemporaryDirectory(prefix="semreg_ros_bench_") as tmp:
         work = Path(tmp)
-        for compressed in (False, True):
+        for compressed in () if args.no_throughput else (False, True):
             r = throughput(seconds, compressed, work)
             out["throughput"].append(r)
             print(
@@ -230,11 +250,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for noise in args.noise:
             a = agreement(args.house, steps, 128, noise, work)
             out["agreement"].append(a)
-            print(
-                f"house {a['house']} {a['steps']} steps noise {noise}: argmax agreement "
-                f"{a['argmax_agreement']:.4f} on {a['explored_cells']} cells, trajectory max "
-                f"diff {a['trajectory_max_diff_m']:.2e} m / {a['heading_max_diff_rad']:.2e} rad"
-            )
+            for kind in ("bag", "exact_odometry"):
+                c = a[kind]
+                print(
+                    f"house {a['house']} {a['steps']} steps noise {noise} {kind}: argmax "
+                    f"agreement {c['argmax_agreement']:.4f} on {c['explored_cells']} cells, "
+                    f"trajectory max diff {c['trajectory_max_diff_m']:.2e} m / "
+                    f"{c['heading_max_diff_rad']:.2e} rad (first step over 1e-9 m: "
+                    f"{c['first_step_over_1e-9_m']})"
+                )
+            print(f"odometry rounding through the messages: {a['odometry_rounding_max']:.1e}")
     if args.json:
         atomic_write_json(args.json, out)
     return out

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from semreg.errors import ConfigError, RosError
 from semreg.geometry import Intrinsics
 from semreg.ros.writer import BagWriter
@@ -24,12 +26,15 @@ from semreg.ros.writer import BagWriter
 
 @dataclass
 class RecordResult:
-    """The bag written (``path``), its ``frames`` and the direct run's ``episode``
-    (an :class:`evaluation.episodes.EpisodeResult`, its mapper included)."""
+    """The bag written (``path``), its ``frames``, the direct run's ``episode`` (an
+    :class:`evaluation.episodes.EpisodeResult`, its mapper included) and the simulator's
+    reported ``odometry`` (frames, 3) it stepped on (base-frame deltas; the bag carries their
+    integral as poses, which a reader differences back to within ~1e-14)."""
 
     path: Path
     frames: int
     episode: Any
+    odometry: Any = None
 
 
 def record_episode(
@@ -67,8 +72,11 @@ def record_episode(
         out, k, storage=storage, color_format=color_format, depth_format=depth_format
     )
 
+    odometry: list[Any] = []
+
     def on_step(obs: Any, state: Any) -> None:
         writer.write_observation(dict(obs), 1.0 + int(obs["step"]) / rate_hz)
+        odometry.append(np.asarray(obs["odometry"], dtype=np.float64).copy())
 
     try:
         episode = run_episode(
@@ -90,4 +98,6 @@ def record_episode(
     if frames == 0:
         writer.abort()
         raise RosError(f"episode {house_seed} produced no frames; nothing written to {out}")
-    return RecordResult(path=writer.close(), frames=frames, episode=episode)
+    return RecordResult(
+        path=writer.close(), frames=frames, episode=episode, odometry=np.stack(odometry)
+    )
