@@ -150,3 +150,38 @@ def test_map_help_lists_the_bag_options() -> None:
         assert opt in res.output, opt
     res = CliRunner().invoke(sim_app, ["record", "--help"])
     assert res.exit_code == 0 and "--house-seed" in res.output
+
+
+def test_a_bad_frame_half_way_leaves_no_output(tmp_path: Path) -> None:
+    from ros_helpers import K, RawBag, frames
+
+    from semreg.errors import BagSyncError
+    from semreg.labels import NUM_CLASSES
+    from semreg.ros.mapping import map_bag
+
+    class Uniform:
+        def predict_proba(self, rgb: np.ndarray) -> np.ndarray:
+            return np.full(NUM_CLASSES, 1.0 / NUM_CLASSES, np.float32)
+
+    fr = frames(5)
+    bag = RawBag(tmp_path / "b")
+    for i, (rgb, depth, pose) in enumerate(fr):
+        ns = 10**9 + i * 10**8
+        if i == 3:  # the scan checks the first frame only; this one fails while mapping
+            depth = np.ones((24, 32, 1), np.float32)
+        bag.image("/camera/color/image_raw", ns, rgb, "rgb8")
+        bag.image("/camera/aligned_depth_to_color/image_raw", ns, depth, "32FC1")
+        bag.info("/camera/color/camera_info", ns, K)
+        bag.odom("/odom", ns, pose)
+    bag.close()
+    out = tmp_path / "out"
+    with pytest.raises(BagSyncError, match="message 3"):
+        map_bag(
+            tmp_path / "b",
+            out,
+            classifier=Uniform(),
+            localization="odometry",
+            map_size=301,
+            rerun=out / "live.rrd",
+        )
+    assert not out.exists()
