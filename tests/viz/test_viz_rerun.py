@@ -78,3 +78,24 @@ def test_missing_extras_are_typed_errors(monkeypatch: pytest.MonkeyPatch, tmp_pa
         RerunLogger(tmp_path / "x.rrd")
     with pytest.raises(MissingExtraError, match="ros"):
         BagReader(tmp_path / "x.bag")
+
+
+def test_demo_saves_a_recording_beside_its_pngs(tmp_path: Path) -> None:
+    pytest.importorskip("rerun")
+    import json
+
+    from semreg.online.demo import run_demo
+    from semreg.viz.rerun_log import recorded_entity_paths
+
+    class Uniform:
+        def predict_proba(self, rgb: np.ndarray) -> np.ndarray:
+            return np.full(NUM_CLASSES, 1.0 / NUM_CLASSES, np.float32)
+
+    out = tmp_path / "demo"
+    run_demo(
+        out, steps=3, image_size=32, classifier=Uniform(), runs=(("none", "odometry"),), rerun=True
+    )
+    assert (out / "region_none_odometry.png").is_file()
+    assert "none_odometry.rrd" in json.loads((out / "run.json").read_text())["files"]
+    paths = recorded_entity_paths(out / "none_odometry.rrd")
+    assert {ENTITY_PATHS["rgb"], ENTITY_PATHS["regions"], ENTITY_PATHS["ground_truth"]} <= paths
