@@ -65,6 +65,9 @@ def train(
     ] = None,
     noise: Annotated[str | None, typer.Option("--noise", help="sensor noise preset")] = None,
     seed: Annotated[int, typer.Option("--seed")] = 0,
+    init: Annotated[
+        Path | None, typer.Option("--init", help="start from this checkpoint's weights")
+    ] = None,
     resume: Annotated[bool, typer.Option("--resume/--no-resume")] = False,
     export: Annotated[
         Path | None, typer.Option("--export", help="also write the final checkpoint here")
@@ -92,6 +95,7 @@ def train(
         items_per_epoch=items_per_epoch,
         noise=noise,
         seed=seed,
+        init=None if init is None else str(init),
     )
     res = train_mapper(data, out, cfg, tcfg, resume=resume, progress=progress, export=export)
     last = res.history[-1] if res.history else {}

@@ -188,6 +188,9 @@ class TrainConfig(BaseModel):
     noise: str | None = None
     seed: int = 0
     num_workers: int = Field(default=0, ge=0)
+    #: Start from this mapper checkpoint's weights (same network config) instead of the
+    #: seeded initialisation: a second training stage with its own schedule.
+    init: str | None = None
 
     @classmethod
     def build(cls, **values: Any) -> TrainConfig:

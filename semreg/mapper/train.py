@@ -144,7 +144,10 @@ def train_mapper(
     )
     trainval = MapperDataset(data, "train-val", image_size=config.image_size)
     weights = torch.from_numpy(class_weights(visible_class_counts(data), train.class_weight_power))
-    net = RegionMapperNet(config, load_classifier_for(config)).to(device)
+    net = RegionMapperNet(config, load_classifier_for(config))
+    if train.init is not None and state is None:
+        _load_init(net, Path(train.init))
+    net = net.to(device)
     loss_fn = MapperLoss(weights, train.occluded_weight, train.anticipation_weight).to(device)
     params = [p for p in net.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=train.lr, weight_decay=train.weight_decay)
@@ -238,6 +241,17 @@ def train_mapper(
 
         dist.barrier()
     return TrainResult(checkpoint=ckpt, history=history, samples_per_second=rate, world_size=world)
+
+
+def _load_init(net: RegionMapperNet, path: Path) -> None:
+    """Copy a checkpoint's weights into ``net``; MapperError unless its config is the same."""
+    from semreg.mapper.checkpoint import load_mapper_checkpoint
+
+    init, _ = load_mapper_checkpoint(path)
+    # The initialisation seed is moot when the weights come from a checkpoint.
+    if init.config.model_copy(update={"seed": 0}) != net.config.model_copy(update={"seed": 0}):
+        raise MapperError(f"{path} holds a mapper of another config; cannot start from it")
+    net.load_state_dict(init.state_dict())
 
 
 def _bar(it: Any, desc: str, enabled: bool) -> Any:

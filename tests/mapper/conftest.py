@@ -36,6 +36,6 @@ def tiny_run(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> An
         tiny_dataset,
         out,
         tiny_config(),
-        TrainConfig(epochs=6, batch_size=16, lr=5e-3),
+        TrainConfig(epochs=8, batch_size=8, lr=1e-2),
         progress=False,
     )

@@ -25,7 +25,7 @@ from semreg.mapper.train import train_mapper
 
 def test_training_lowers_the_loss_and_beats_projection(tiny_run: Any, tiny_dataset: Path) -> None:
     losses = [h["loss"] for h in tiny_run.history]
-    assert len(losses) == 6 and losses[-1] < 0.8 * losses[0]
+    assert len(losses) == 8 and losses[-1] < 0.8 * losses[0]
     net, meta = load_mapper_checkpoint(tiny_run.checkpoint)
     assert meta["history"] == tiny_run.history
     ds = MapperDataset(tiny_dataset, "train", image_size=64)
@@ -161,3 +161,51 @@ def test_torchrun_two_processes_follow_one_process(tiny_dataset: Path, tmp_path:
     assert len(l1) == len(l2) == 3
     assert l1[-1] < l1[0] and l2[-1] < l2[0]
     np.testing.assert_allclose(l2, l1, rtol=0.15)
+
+
+def test_second_stage_starts_from_a_checkpoint(
+    tiny_run: Any, tiny_dataset: Path, tmp_path: Path
+) -> None:
+    cfg = tiny_config()
+    tcfg = TrainConfig(
+        epochs=1, batch_size=8, items_per_epoch=8, lr=1e-9, init=str(tiny_run.checkpoint)
+    )
+    res = train_mapper(tiny_dataset, tmp_path / "stage2", cfg, tcfg, progress=False)
+    start, _ = load_mapper_checkpoint(tiny_run.checkpoint)
+    after, _ = load_mapper_checkpoint(res.checkpoint)
+    # A vanishing learning rate: the second stage ends where the first did (BatchNorm
+    # statistics move with the batches, weights do not).
+    for (k, a), (_, b) in zip(start.named_parameters(), after.named_parameters(), strict=True):
+        assert float((a - b).detach().abs().max()) < 1e-5, k
+    with pytest.raises(MapperError, match="another config"):
+        train_mapper(
+            tiny_dataset,
+            tmp_path / "other",
+            tiny_config(lift_channels=4),
+            tcfg,
+            progress=False,
+        )
+
+
+def test_cli_errors_are_one_line(tmp_path: Path) -> None:
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "semreg.cli",
+            "mapper",
+            "train",
+            "--data",
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "o"),
+            "--ablation",
+            "sideways",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 2
+    assert res.stderr.strip().count("\n") == 0 and "unknown ablation" in res.stderr
+    assert not (tmp_path / "o").exists()
