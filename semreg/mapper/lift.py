@@ -83,8 +83,12 @@ def depth_cells(
     camera_height: float,
     max_depth: float,
     min_depth: float = 1e-3,
+    pitch: float = 0.0,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Padded-grid cell of every depth pixel.
+
+    The camera sits ``camera_height`` metres above the floor, its optical axis tilted down by
+    ``pitch`` radians (0 = level), as in :func:`semreg.geometry.camera_to_base`.
 
     Args:
         depth: (B, h, w) z-depth metres (0 = no return), sampled at the ``rays`` pixels.
@@ -100,7 +104,11 @@ def depth_cells(
     d = depth.float()
     x = rays[..., 0] * d  # camera right
     y = rays[..., 1] * d  # camera down
-    fwd, left, up = d, -x, camera_height - y
+    fwd, left, up = d, -x, -y
+    if pitch != 0.0:
+        c, s = math.cos(pitch), math.sin(pitch)
+        fwd, up = c * fwd + s * up, -s * fwd + c * up
+    up = up + camera_height
     P, res = grid.size, grid.resolution
     row = (P - 1) - torch.floor(fwd / res + 0.5)
     col = (grid.map_size // 2 + grid.left) - torch.floor(left / res + 0.5)

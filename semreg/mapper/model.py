@@ -73,6 +73,8 @@ class RegionMapperNet(nn.Module):
         self.std: Tensor
         self.register_buffer("rays1", pixel_rays(k, 1), persistent=False)
         self.register_buffer("rays2", pixel_rays(k, 2), persistent=False)
+        self.camera_height = cfg.camera_height
+        self.pitch = 0.0
         self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
         w = cfg.topdown_widths
@@ -126,6 +128,20 @@ class RegionMapperNet(nn.Module):
             for p in self.classifier.parameters():
                 p.requires_grad_(id(p) in used)
 
+    def set_camera(self, intrinsics: Intrinsics, camera_height: float, pitch: float = 0.0) -> None:
+        """Lift with another camera: ``intrinsics`` of the S x S network input (a stream's
+        camera resampled to it, :meth:`Intrinsics.scaled`), its mount ``camera_height``
+        (m) and ``pitch`` (rad, positive down). The geometry is then exact for that camera;
+        the learned features were trained on the config's camera only."""
+        S = self.config.image_size
+        if (intrinsics.width, intrinsics.height) != (S, S):
+            raise MapperError(f"intrinsics must be of the {S}x{S} network input")
+        device = self.rays1.device
+        self.rays1 = pixel_rays(intrinsics, 1).to(device)
+        self.rays2 = pixel_rays(intrinsics, 2).to(device)
+        self.camera_height = float(camera_height)
+        self.pitch = float(pitch)
+
     # ------------------------------------------------------------------ helpers
     def _classifier_shapes(self, clf: nn.Module) -> tuple[dict[str, int], dict[str, int]]:
         """Channels and strides (w.r.t. the mapper's image) of the injected levels."""
@@ -170,7 +186,7 @@ class RegionMapperNet(nn.Module):
         c_lv: list[Tensor | None] = [None, None, None, None]
         if self.depth_enc is not None:
             flat, height, valid = depth_cells(
-                depth[:, 0], self.rays1, grid, cfg.camera_height, cfg.max_depth
+                depth[:, 0], self.rays1, grid, self.camera_height, cfg.max_depth, pitch=self.pitch
             )
             d_lv = self.depth_enc(topdown_depth(flat, height, valid, grid, band))
         if self.trunk is not None:
@@ -181,7 +197,12 @@ class RegionMapperNet(nn.Module):
             cls_img = self._spatial_features(rgb, s4.shape[-2:])
             if cfg.uses_depth:
                 flat2, _, valid2 = depth_cells(
-                    depth[:, 0, ::2, ::2], self.rays2, grid, cfg.camera_height, cfg.max_depth
+                    depth[:, 0, ::2, ::2],
+                    self.rays2,
+                    grid,
+                    self.camera_height,
+                    cfg.max_depth,
+                    pitch=self.pitch,
                 )
                 both = img if cls_img is None else torch.cat([img, cls_img], dim=1)
                 size2 = (S // 2, S // 2)

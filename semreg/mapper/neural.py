@@ -11,7 +11,9 @@ Output (2 + C, L, L) float32, agent in cell ``(L - 1, L // 2)`` facing up, 5 cm 
 
 Inputs are the stream's RGB-D: RGB is resized to the network's square input (bilinear,
 antialiased), depth by nearest neighbour (so a missing return never blends into a valid
-one); the stream's camera must have the trained field of view and square pixels. Depth
+one), and the depth is lifted with the stream's own camera (any pinhole intrinsics, aspect
+ratio, mount height and pitch: the geometry is exact, while the learned features were
+trained on the config's square 90° level camera, the only one measured). Depth
 that is NaN, ±inf or negative is read as "no return" (0), as a depth camera reports holes;
 other bad input raises :class:`~semreg.errors.MapperError` before anything runs.
 """
@@ -65,19 +67,23 @@ class NeuralMapper:
 
     feature_levels: tuple[str, ...] = ()
 
-    def __init__(self, net: RegionMapperNet, intrinsics: Intrinsics, threads: int | None = None):
+    def __init__(
+        self,
+        net: RegionMapperNet,
+        intrinsics: Intrinsics,
+        threads: int | None = None,
+        camera_height: float | None = None,
+        pitch: float = 0.0,
+    ) -> None:
         cfg = net.config
-        if abs(intrinsics.fx - intrinsics.fy) > 1e-6 * intrinsics.fx:
-            raise MapperError(
-                f"the mapper needs square pixels, got fx={intrinsics.fx}, fy={intrinsics.fy}"
-            )
-        hfov = math.degrees(2.0 * math.atan(intrinsics.width / (2.0 * intrinsics.fx)))
-        if intrinsics.width != intrinsics.height or abs(hfov - cfg.hfov_deg) > 0.5:
-            raise MapperError(
-                f"the mapper was trained for a square {cfg.hfov_deg:.1f}° camera; the stream is "
-                f"{intrinsics.width}x{intrinsics.height} at {hfov:.1f}°"
-            )
         self.net = fused_for_inference(net)
+        s = cfg.image_size
+        # The stream is resampled to the S x S input; lifting uses the stream's own camera.
+        self.net.set_camera(
+            intrinsics.scaled(s, s),
+            cfg.camera_height if camera_height is None else camera_height,
+            pitch,
+        )
         self.config = cfg
         self.intrinsics = intrinsics
         self.map_size = cfg.map_size
@@ -91,9 +97,12 @@ class NeuralMapper:
         name_or_path: str | os.PathLike[str] = "embedded",
         intrinsics: Intrinsics | None = None,
         threads: int | None = None,
+        camera_height: float | None = None,
+        pitch: float = 0.0,
     ) -> NeuralMapper:
         """Load the shipped checkpoint (``"embedded"``) or a checkpoint file; ``intrinsics``
-        default to the trained camera at its trained image size."""
+        (the stream's camera) default to the trained camera at its trained image size, the
+        mount (``camera_height`` m, ``pitch`` rad) to the trained level camera."""
         if isinstance(name_or_path, str) and name_or_path in _SHIPPED:
             path = shipped_mapper_path(name_or_path)
             if not path.is_file():
@@ -106,7 +115,7 @@ class NeuralMapper:
         net, _ = load_mapper_checkpoint(path)
         c = net.config
         k = intrinsics or Intrinsics.from_hfov(c.image_size, c.image_size, c.hfov_deg)
-        return cls(net, k, threads=threads)
+        return cls(net, k, threads=threads, camera_height=camera_height, pitch=pitch)
 
     # ------------------------------------------------------------------ inputs
     def _tensors(

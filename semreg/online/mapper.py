@@ -486,17 +486,9 @@ def build_ego_mapper(config: OnlineConfig) -> EgoMapper:
     if kind is EgoMapperKind.NEURAL:
         from semreg.mapper.neural import NeuralMapper
 
-        mapper = NeuralMapper.from_pretrained(e.checkpoint, intrinsics=k)
-        trained = mapper.config
-        if (
-            abs(cam.camera_pitch_deg) > 1e-6
-            or abs(cam.camera_height - trained.camera_height) > 1e-3
-        ):
-            raise PipelineError(
-                f"the mapper was trained for a level camera {trained.camera_height} m above the "
-                f"floor; this camera is {cam.camera_height} m high, pitched "
-                f"{cam.camera_pitch_deg}°: use ego kind 'projection_soft' or retrain the mapper"
-            )
+        mapper = NeuralMapper.from_pretrained(
+            e.checkpoint, intrinsics=k, camera_height=cam.camera_height, pitch=cam.pitch
+        )
         if mapper.map_size != e.map_size or abs(mapper.resolution - e.resolution) > 1e-9:
             raise PipelineError(
                 f"the mapper checkpoint makes {mapper.map_size}² maps of {mapper.resolution} m "

@@ -87,3 +87,19 @@ def test_lift_rejects_bad_shapes() -> None:
         depth_cells(torch.zeros(1, 16, 16), pixel_rays(k), PaddedGrid(101, 0.05), 1.25, 10.0)
     with pytest.raises(MapperError):
         pixel_rays(k, 0)
+
+
+@pytest.mark.parametrize("pitch", [0.0, 0.25])
+def test_topdown_matches_numpy_for_an_off_centre_pitched_camera(pitch: float) -> None:
+    k = Intrinsics(64, 64, fx=40.0, fy=55.0, cx=27.0, cy=35.5)
+    rng = np.random.default_rng(5)
+    depth = rng.uniform(0.3, 4.5, (64, 64)).astype(np.float32)
+    grid = PaddedGrid(101, 0.05)
+    flat, height, valid = depth_cells(
+        torch.from_numpy(depth)[None], pixel_rays(k), grid, 0.6, 10.0, pitch=pitch
+    )
+    got = grid.crop(topdown_depth(flat, height, valid, grid, (0.1, 1.5)))[0].numpy()
+    ref = project_depth_to_egocentric(depth, k, camera_height=0.6, pitch=pitch)
+    assert ref[0].sum() > 50
+    # float32 rounding of a point on a cell edge may land it in the neighbour: allow a few
+    assert (got != ref).sum() <= 0.002 * ref.size

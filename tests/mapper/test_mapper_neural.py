@@ -16,6 +16,7 @@ from semreg.geometry import Intrinsics
 from semreg.labels import NUM_CLASSES
 from semreg.mapper.checkpoint import load_mapper_checkpoint, save_mapper_checkpoint
 from semreg.mapper.config import ablation_config
+from semreg.mapper.lift import pixel_rays
 from semreg.mapper.model import RegionMapperNet
 from semreg.mapper.neural import NeuralMapper
 from semreg.online.ego import EgoMapper
@@ -71,10 +72,25 @@ def test_bad_input_raises_typed_errors(net: RegionMapperNet) -> None:
         m(rgb.astype(np.float32), depth, UNIFORM)
     with pytest.raises(MapperError, match="floating"):
         m(rgb, depth.astype(np.int32), UNIFORM)
-    with pytest.raises(MapperError, match="square"):
-        NeuralMapper(net, Intrinsics(64, 48, 40.0, 40.0, 32.0, 24.0))
-    with pytest.raises(MapperError, match="square"):
-        NeuralMapper(net, Intrinsics.from_hfov(64, 64, 70.0))
+    with pytest.raises(MapperError, match="network input"):
+        net.set_camera(Intrinsics.from_hfov(32, 32, 90.0), 1.25)
+
+
+def test_any_pinhole_camera_lifts_with_its_own_geometry(net: RegionMapperNet) -> None:
+    # A 96 x 72 camera, fx != fy, off-centre principal point, pitched down, mounted low.
+    k = Intrinsics(96, 72, fx=70.0, fy=64.0, cx=45.0, cy=39.0)
+    m = NeuralMapper(net, k, camera_height=0.6, pitch=0.2)
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (72, 96, 3), dtype=np.uint8)
+    depth = rng.uniform(0.5, 4.0, (72, 96, 1)).astype(np.float32)
+    ego = m(rgb, depth, UNIFORM)
+    assert ego.shape == (2 + NUM_CLASSES, 101, 101)
+    s = net.config.image_size
+    want = pixel_rays(k.scaled(s, s))
+    torch.testing.assert_close(m.net.rays1, want)
+    assert m.net.camera_height == 0.6 and m.net.pitch == 0.2
+    # the wrapped network keeps the trained camera
+    assert net.camera_height == net.config.camera_height and net.pitch == 0.0
 
 
 def test_checkpoint_round_trip(net: RegionMapperNet, tmp_path: Path) -> None:
