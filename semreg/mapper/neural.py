@@ -20,7 +20,6 @@ other bad input raises :class:`~semreg.errors.MapperError` before anything runs.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping
 from importlib import resources
