@@ -4,9 +4,9 @@ Typical use::
 
     from semreg.maps import GlobalRegionMap
 
-    gmap = GlobalRegionMap(size=2001, resolution=0.05, fusion="dirichlet")
+    gmap = GlobalRegionMap(resolution=0.05, fusion="dirichlet")  # grows with the path
     gmap.integrate(ego_map, pose)          # ego_map (2 + C, 101, 101) float32, pose (x, y, θ)
-    probs = gmap.probabilities()           # (C, G, G), sums to one where explored
+    probs = gmap.probabilities()           # (C, H, W) over gmap.frame (the allocated tiles)
     labels = gmap.labels_at([[1.0, 2.0]])  # (1,) label id, -1 unexplored
 """
 
@@ -17,7 +17,7 @@ from semreg.maps.bayesian import BayesianFusion
 from semreg.maps.config import FusionConfig, MapConfig, OccupancyConfig, build_map, load_map_config
 from semreg.maps.dirichlet import DirichletFusion, sparse_kernel
 from semreg.maps.fused import Backend, numba_available
-from semreg.maps.global_map import GlobalRegionMap, IntegrationResult
+from semreg.maps.global_map import MAX_EXTENT_M, GlobalRegionMap, IntegrationResult
 from semreg.maps.io import (
     FORMAT_VERSION,
     export_region_png,
@@ -38,11 +38,14 @@ from semreg.maps.registration import (
     validate_pose,
 )
 from semreg.maps.strategies import FUSIONS, make_fusion
+from semreg.maps.tiles import TILE_SIZE, TileStore
 
 __all__ = [
     "FORMAT_VERSION",
     "FUSIONS",
+    "MAX_EXTENT_M",
     "PROB_SUM_TOL",
+    "TILE_SIZE",
     "Backend",
     "BaseFusion",
     "BayesianFusion",
@@ -60,6 +63,7 @@ __all__ = [
     "OccupancyConfig",
     "OccupancyLayer",
     "OccupancyMode",
+    "TileStore",
     "Warp",
     "Window",
     "build_map",

@@ -127,6 +127,10 @@ def fused_step(  # pragma: no cover (compiled)
     ksin: float,
     cpx: float,
     rpy: float,
+    lut: np.ndarray,
+    tr0: int,
+    tc0: int,
+    shift: int,
     occ_mode: int,
     occ_state: np.ndarray,
     explored: np.ndarray,
@@ -142,13 +146,18 @@ def fused_step(  # pragma: no cover (compiled)
     f2: np.float32,
     has_clamp: bool,
 ) -> None:
-    """One fused registration + occupancy + fusion update over window ``[r0, r1) x [c0, c1)``.
+    """One fused registration + occupancy + fusion update over window ``[r0, r1) x [c0, c1)``
+    of lattice cells, on tiled state.
 
     ``x`` is the padded product grid of :func:`prepare_padded`; ``kcos = k cos θ``,
     ``ksin = k sin θ`` (``k`` = global / ego resolution, snapped cos/sin), ``cpx``/``rpy`` the
-    pose's fractional column/row. ``occ_state`` is occupancy (moving average) or log-odds,
-    ``explored`` the explored plane, both ``(G, G)``. ``state (C, G, G)`` / ``weight (G, G)``
-    are the strategy's arrays. Strategy parameters ``f0, f1, f2`` (float32):
+    pose's fractional lattice column/row. The state is pooled per tile of ``T x T`` cells
+    (``T = 2 ** shift``): ``lut (n_i, n_j)`` is the pool slot of each tile over the window,
+    the first one starting at lattice cell ``(tr0, tc0)``; a slot < 0 is skipped (its cells
+    are left unchanged). ``occ_state`` is occupancy (moving average) or log-odds, ``explored`` the
+    explored plane, both ``(S, T, T)``; ``state (S, C, T, T)`` / ``weight (S, T, T)`` are the
+    strategy's pools. The arithmetic per cell does not depend on the tiling (lattice
+    coordinates throughout). Strategy parameters ``f0, f1, f2`` (float32):
 
     * momentum: ``f0 = 1 - β``, ``f1`` = explored threshold;
     * count: unused;
@@ -158,6 +167,7 @@ def fused_step(  # pragma: no cover (compiled)
     """
     kch = x.shape[2]
     ncls = kch - 2
+    mask = (1 << shift) - 1
     lim = float(ego_size)
     top = float(ego_size - 1)
     mid = float(ego_size // 2)
@@ -169,6 +179,8 @@ def fused_step(  # pragma: no cover (compiled)
     y = np.empty(kch, dtype=np.float32)
     ll = np.empty(max(ncls, 1), dtype=np.float32)
     for r in range(r0, r1):
+        ti = (r - tr0) >> shift
+        lr = (r - tr0) & mask
         dv = rpy - float(r)
         ri = nksin * dv
         rj = nkcos * dv
@@ -178,6 +190,11 @@ def fused_step(  # pragma: no cover (compiled)
             # range around it (the exact per-cell test below still decides).
             ca, cb = _support_columns(top + ri, -kcos, mid + rj, ksin, lim, cpx, c0, c1)
         for c in range(ca, cb):
+            q = c - tc0
+            s = lut[ti, q >> shift]
+            if s < 0:
+                continue
+            lc = q & mask
             du = float(c) - cpx
             i = (top - kcos * du) + ri
             j = (mid + ksin * du) + rj
@@ -211,13 +228,13 @@ def fused_step(  # pragma: no cover (compiled)
                     if o > one:
                         o = one
             # ---- occupancy / explored layer (every window cell, like the numpy path)
-            e_old = explored[r, c]
+            e_old = explored[s, lr, lc]
             if occ_mode == OCC_MOVING_AVERAGE:
                 if w > occ_threshold:
                     g = occ_gain if e_old > zero else one
-                    occ = occ_state[r, c]
-                    occ_state[r, c] = np.float32(occ + np.float32(g * np.float32(o - occ)))
-                    explored[r, c] = np.float32(e_old + np.float32(g * np.float32(w - e_old)))
+                    occ = occ_state[s, lr, lc]
+                    occ_state[s, lr, lc] = np.float32(occ + np.float32(g * np.float32(o - occ)))
+                    explored[s, lr, lc] = np.float32(e_old + np.float32(g * np.float32(w - e_old)))
             else:
                 p = o
                 if p < occ_eps:
@@ -226,13 +243,13 @@ def fused_step(  # pragma: no cover (compiled)
                 if p > hi:
                     p = hi
                 step = np.float32(np.float32(np.log(np.float32(p / np.float32(one - p)))) * w)
-                lo = np.float32(occ_state[r, c] + step)
+                lo = np.float32(occ_state[s, lr, lc] + step)
                 if lo < -occ_clamp:
                     lo = -occ_clamp
                 if lo > occ_clamp:
                     lo = occ_clamp
-                occ_state[r, c] = lo
-                explored[r, c] = np.float32(
+                occ_state[s, lr, lc] = lo
+                explored[s, lr, lc] = np.float32(
                     one - np.float32(np.float32(one - e_old) * np.float32(one - w))
                 )
             # ---- fusion (weight 0 leaves every built-in strategy's cell unchanged)
@@ -248,19 +265,19 @@ def fused_step(  # pragma: no cover (compiled)
                 acc = np.float32(acc + np.float32(d3 * x[a + 1, b + 1, ch]))
                 y[ch] = acc
             if kind == KIND_MOMENTUM or kind == KIND_COUNT:
-                cnt = weight[r, c]
+                cnt = weight[s, lr, lc]
                 if kind == KIND_MOMENTUM:
                     gain = f0 if cnt > zero else one
-                    weight[r, c] = np.float32(cnt + one)
+                    weight[s, lr, lc] = np.float32(cnt + one)
                 else:
                     total = np.float32(cnt + w)
                     gain = np.float32(w / total) if total > zero else zero
-                    weight[r, c] = total
+                    weight[s, lr, lc] = total
                 inv = np.float32(one / w)
                 for k in range(ncls):
-                    m = state[k, r, c]
+                    m = state[s, k, lr, lc]
                     pk = np.float32(y[2 + k] * inv)
-                    state[k, r, c] = np.float32(m + np.float32(np.float32(pk - m) * gain))
+                    state[s, k, lr, lc] = np.float32(m + np.float32(np.float32(pk - m) * gain))
             elif kind == KIND_BAYESIAN:
                 floor = np.float32(w * f0)
                 if floor < tiny:
@@ -275,17 +292,19 @@ def fused_step(  # pragma: no cover (compiled)
                 mx = np.float32(-np.inf)
                 for k in range(ncls):
                     d = np.float32(np.float32(ll[k] - l0) * scale)
-                    v = np.float32(state[k, r, c] + d)
-                    state[k, r, c] = v
+                    v = np.float32(state[s, k, lr, lc] + d)
+                    state[s, k, lr, lc] = v
                     if v > mx:
                         mx = v
                 for k in range(ncls):
-                    v = np.float32(state[k, r, c] - mx)
+                    v = np.float32(state[s, k, lr, lc] - mx)
                     if has_clamp and v < f2:
                         v = f2
-                    state[k, r, c] = v
-                weight[r, c] = np.float32(weight[r, c] + w)
+                    state[s, k, lr, lc] = v
+                weight[s, lr, lc] = np.float32(weight[s, lr, lc] + w)
             else:
                 for k in range(ncls):
-                    state[k, r, c] = np.float32(state[k, r, c] + np.float32(y[2 + k] * f0))
-                weight[r, c] = np.float32(weight[r, c] + np.float32(w * f0))
+                    state[s, k, lr, lc] = np.float32(
+                        state[s, k, lr, lc] + np.float32(y[2 + k] * f0)
+                    )
+                weight[s, lr, lc] = np.float32(weight[s, lr, lc] + np.float32(w * f0))

@@ -46,7 +46,8 @@ class MapConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    size: int = Field(default=2001, ge=1)
+    #: None: the map grows with what was seen (no extent); an int: a G x G view frame.
+    size: int | None = Field(default=None, ge=1)
     resolution: float = Field(default=MAP_RESOLUTION, gt=0.0)
     center: tuple[float, float] = (0.0, 0.0)
     num_classes: int = Field(default=NUM_CLASSES, ge=2)
@@ -70,7 +71,8 @@ def load_map_config(data: dict[str, Any] | MapConfig | None = None) -> MapConfig
 
 
 def build_map(config: MapConfig | dict[str, Any] | None = None) -> GlobalRegionMap:
-    """A :class:`GlobalRegionMap` built from a config (defaults: G = 2001, moving average)."""
+    """A :class:`GlobalRegionMap` built from a config (defaults: tiled, no size, moving
+    average)."""
     cfg = load_map_config(config)
     occ = cfg.occupancy.model_dump()
     mode = occ.pop("mode")

@@ -119,35 +119,37 @@ class FusedStepper:
         # A slightly tighter tolerance keeps the cheap test a superset of the validator's.
         return bool(kernels.prepare_padded(ego, x, scale, np.float32(tol * (1.0 - 1e-3))))
 
-    def step(
+    def run(
         self,
         geometry: WarpGeometry,
-        ego: NDArray[np.float32],
+        pools: dict[str, NDArray[Any]],
+        lut: NDArray[np.int64],
+        origin: tuple[int, int],
+        shift: int,
         occupancy: OccupancyLayer,
         fusion: Any,
     ) -> None:
-        """Fuse a validated ego map ``(2 + C, L, L)`` float32 placed by ``geometry`` (its
-        window already checked inside the map) into ``occupancy`` and ``fusion`` in place."""
-        self.load(ego, 0.0)
-        self.run(geometry, occupancy, fusion)
+        """Fuse the ego map last given to :meth:`load` (validated) at ``geometry`` into tiled
+        state in place.
 
-    def run(self, geometry: WarpGeometry, occupancy: OccupancyLayer, fusion: Any) -> None:
-        """Fuse the ego map last given to :meth:`load` (validated) at ``geometry``."""
+        ``pools`` are the tile pools by name (``"fusion/<name>"`` ``(S, ..., T, T)``,
+        ``"occupancy/<name>"`` ``(S, T, T)``), ``lut (n_i, n_j)`` the slot of each tile over
+        the window (-1: leave it), ``origin`` the lattice cell ``(row, col)`` of the first
+        tile's corner, ``T = 2 ** shift``. ``occupancy`` and ``fusion`` give the parameters.
+        """
         kernels = _KERNELS
         assert kernels is not None
         x = self._buffer
         assert x is not None
         f32 = np.float32
-        occ_arrays = occupancy._arrays
         if occupancy.mode is OccupancyMode.MOVING_AVERAGE:
-            occ_mode, occ_state = kernels.OCC_MOVING_AVERAGE, occ_arrays["occupancy"]
+            occ_mode, occ_state = kernels.OCC_MOVING_AVERAGE, pools["occupancy/occupancy"]
         else:
-            occ_mode, occ_state = kernels.OCC_LOG_ODDS, occ_arrays["log_odds"]
-        arrays = fusion._arrays
+            occ_mode, occ_state = kernels.OCC_LOG_ODDS, pools["occupancy/log_odds"]
         f0 = f1 = f2 = f32(0.0)
         has_clamp = False
         if type(fusion) is MovingAverageFusion:
-            state, weight = arrays["mean"], arrays["weight"]
+            state, weight = pools["fusion/mean"], pools["fusion/weight"]
             if fusion.mode == "momentum":
                 kind = kernels.KIND_MOMENTUM
                 f0, f1 = f32(1.0 - fusion.momentum), f32(fusion.explored_threshold)
@@ -155,14 +157,14 @@ class FusedStepper:
                 kind = kernels.KIND_COUNT
         elif type(fusion) is BayesianFusion:
             kind = kernels.KIND_BAYESIAN
-            state, weight = arrays["log_posterior"], arrays["weight"]
+            state, weight = pools["fusion/log_posterior"], pools["fusion/weight"]
             f0 = f32(fusion.prob_floor)
             f1 = f32(1.0) if fusion.temperature == 1.0 else f32(1.0 / fusion.temperature)
             if fusion.max_log_ratio is not None:
                 has_clamp, f2 = True, f32(-fusion.max_log_ratio)
         else:
             kind = kernels.KIND_DIRICHLET
-            state, weight = arrays["counts"], arrays["evidence"]
+            state, weight = pools["fusion/counts"], pools["fusion/evidence"]
             f0 = f32(fusion.evidence_weight)
         win = geometry.window
         k = geometry.scale
@@ -177,9 +179,13 @@ class FusedStepper:
             k * geometry.sin,
             geometry.cpx,
             geometry.rpy,
+            lut,
+            int(origin[0]),
+            int(origin[1]),
+            int(shift),
             occ_mode,
             occ_state,
-            occ_arrays["explored"],
+            pools["occupancy/explored"],
             f32(1.0 - occupancy.momentum),
             f32(occupancy.explored_threshold),
             f32(occupancy.eps),
@@ -203,24 +209,25 @@ def warm_up(num_classes: int = 14, ego_size: int = 9) -> float:
         return 0.0
     import time
 
-    from semreg.geometry import GridFrame
-    from semreg.maps.registration import warp_geometry
+    from semreg.maps.global_map import GlobalRegionMap
 
     t0 = time.perf_counter()
-    frame = GridFrame.centered(4 * ego_size + 1, 0.05, (0.0, 0.0))
-    geometry = warp_geometry(np.zeros(3), frame, ego_size, 0.05)
     ego = np.zeros((2 + num_classes, ego_size, ego_size), dtype=np.float32)
-    stepper = FusedStepper()
     for occ_mode in ("moving_average", "log_odds"):
-        for fusion in (
-            MovingAverageFusion(num_classes),
-            BayesianFusion(num_classes, max_log_ratio=5.0),
-            DirichletFusion(num_classes),
+        for fusion, params in (
+            ("moving_average", {}),
+            ("bayesian", {"max_log_ratio": 5.0}),
+            ("dirichlet", {}),
         ):
-            occ = OccupancyLayer(occ_mode)
-            occ.reset(frame.shape)
-            fusion.reset(frame.shape)
-            stepper.step(geometry, ego, occ, fusion)
+            gmap = GlobalRegionMap(
+                num_classes=num_classes,
+                fusion=fusion,
+                fusion_params=params,
+                occupancy=occ_mode,
+                ego_size=ego_size,
+                backend="numba",
+            )
+            gmap.integrate(ego, np.zeros(3))
     return time.perf_counter() - t0
 
 

@@ -1,13 +1,18 @@
-"""The global region map: registration + occupancy layer + one fusion strategy.
+"""The global region map: registration + occupancy layer + one fusion strategy, on tiles.
 
-Frames: the map is a :class:`~semreg.geometry.GridFrame` ``size x size`` with 5 cm cells by
-default, its centre cell ``(size // 2, size // 2)`` on world ``center``; cell ``(r, c)`` is
-centred on world ``(x0 + c · res, y0 - r · res)`` (``self.frame``). Every output and the
-internal state are channels-first ``(C, H, W)`` float32 in that frame.
+Frames: the map lives on a lattice of ``resolution`` cells (``self.lattice``): lattice cell
+``(R, C)`` is centred on world ``(ax + C · res, ay - R · res)``, any sign, with the anchor
+``(ax, ay)`` = ``center`` (or, for a map given a ``size``, the centre of the top-left cell of
+its ``size x size`` :class:`~semreg.geometry.GridFrame`, so that windows are that frame's
+cells). The state is stored in tiles of ``T x T`` cells allocated on first write
+(:mod:`semreg.maps.tiles`): the map grows with what was seen, in every direction, with no
+size to choose. Every output and the internal state are channels-first float32.
 
 One step (:meth:`GlobalRegionMap.integrate`): validate the ego map and pose → precompute the
-bilinear inverse warp for the pose (window = bounding box of the rotated ego map; never the
-whole map) → warp all channels at once → occupancy layer and fusion update the window only.
+inverse warp for the pose (window = bounding box of the rotated ego map; never the whole
+map) → allocate the tiles under the window → warp all channels and update the occupancy
+layer and the fusion in the window only (one compiled pass over the touched tiles, or the
+numpy reference path on a dense copy of the window).
 """
 
 from __future__ import annotations
@@ -24,33 +29,36 @@ from numpy.typing import ArrayLike, NDArray
 
 from semreg.errors import MapError
 from semreg.geometry import EGO_MAP_SIZE, MAP_RESOLUTION, GridFrame
-from semreg.labels import LABELS, NO_LABEL, colorize
-from semreg.maps.base import F32, PROB_SUM_TOL, Fusion, FusionStrategy, Index, check_float
-from semreg.maps.dirichlet import DirichletFusion
+from semreg.labels import LABELS
+from semreg.maps.base import F32, PROB_SUM_TOL, BaseFusion, Fusion, FusionStrategy, check_float
 from semreg.maps.fused import Backend, FusedStepper, supports
-from semreg.maps.keyframes import KeyframeStore, quantize
+from semreg.maps.keyframes import Keyframe, KeyframeStore, compress, quantize
 from semreg.maps.occupancy import OccupancyLayer, OccupancyMode
+from semreg.maps.readout import MapReadout
 from semreg.maps.registration import (
-    Warp,
     WarpGeometry,
     Window,
     check_ego_layout,
-    check_window,
     compute_warp,
     crop_evidence,
-    ego_support_window,
     validate_ego_map,
     validate_pose,
     warp_geometry,
 )
 from semreg.maps.strategies import make_fusion
+from semreg.maps.tiles import TILE_SIZE, TileStore
 
 log = logging.getLogger(__name__)
+
+#: A pose (or map centre) farther than this from the map's anchor, in x or y, is refused
+#: (metres): no indoor run gets there, and a pose that does is a bug upstream, not a place.
+MAX_EXTENT_M = 10_000.0
 
 
 @dataclass(frozen=True)
 class IntegrationResult:
-    """What one :meth:`GlobalRegionMap.integrate` touched: the window and the keyframe id."""
+    """What one :meth:`GlobalRegionMap.integrate` touched: the window (lattice cells) and the
+    keyframe id."""
 
     window: Window
     keyframe_id: int | None
@@ -63,20 +71,24 @@ def default_labels(num_classes: int) -> tuple[str, ...]:
     return tuple(f"class_{k}" for k in range(num_classes))
 
 
-class GlobalRegionMap:
-    """A ``size x size`` global map of occupancy, explored and region distributions.
+class GlobalRegionMap(MapReadout):
+    """A global map of occupancy, explored and region distributions that grows with the path.
 
     Args:
-        size: cells per side G (odd keeps ``center`` on a cell centre), > 0.
+        size: None (the default): no extent; reads with ``window=None`` cover the allocated
+            tiles. An int G: a ``G x G`` view frame centred on ``center`` (``self.frame``);
+            windows are that frame's cells and ``window=None`` reads it. Either way the map
+            grows past it without error.
         resolution: metres per cell (the ego map's resolution too), default 0.05.
         num_classes: C, the number of region channels.
         fusion: ``"moving_average" | "bayesian" | "dirichlet"``, a :class:`Fusion`, or a
-            :class:`FusionStrategy` instance (the map takes ownership and resets it).
-        center: world ``(x, y)`` metres of the centre cell.
+            :class:`FusionStrategy` instance (the map takes its parameters and resets it).
+        center: world ``(x, y)`` metres of the lattice anchor (the view frame's centre).
         occupancy: ``"moving_average"`` (OccupancyAnticipation, β = ``momentum``) or
             ``"log_odds"``.
-        keep_keyframes: store every integrated ego map (float16) for :meth:`rebuild`. The map
-            then fuses the float16-rounded ego map, so a rebuild reproduces it bit for bit.
+        keep_keyframes: store every integrated ego map (explored cells, float16) for
+            :meth:`rebuild`. The map then fuses the float16-rounded ego map, so a rebuild
+            reproduces it bit for bit.
         ego_size: L of the egocentric maps accepted.
         explored_threshold: explored probability from which a cell counts as explored.
         fusion_params: keyword arguments of the fusion strategy (e.g. ``{"alpha0": 0.01}``).
@@ -84,8 +96,8 @@ class GlobalRegionMap:
         labels: label names (default :data:`semreg.labels.LABELS` when C = 14).
         backend: ``"numba"`` (one fused compiled pass per step, for the built-in strategies
             except the Dirichlet spatial kernel), ``"numpy"`` (the reference implementation),
-            or None: numba when it imports, else numpy (logged, never an error). Both give
-            the same state to float32 rounding (tested to rtol 1e-5).
+            or None: numba when it imports, else numpy (logged, never an error).
+        tile_size: cells per tile side, a power of two >= 8 (default :data:`TILE_SIZE`).
 
     Raises:
         MapError: on bad arguments.
@@ -93,7 +105,7 @@ class GlobalRegionMap:
 
     def __init__(
         self,
-        size: int = 2001,
+        size: int | None = None,
         resolution: float = MAP_RESOLUTION,
         num_classes: int = len(LABELS),
         fusion: str | Fusion | FusionStrategy = "moving_average",
@@ -106,13 +118,23 @@ class GlobalRegionMap:
         occupancy_params: Mapping[str, Any] | None = None,
         labels: Sequence[str] | None = None,
         backend: str | Backend | None = None,
+        tile_size: int = TILE_SIZE,
     ) -> None:
-        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
-            raise MapError(f"size must be a positive int, got {size!r}")
+        if size is not None and (
+            isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1
+        ):
+            raise MapError(f"size must be None or a positive int, got {size!r}")
         if isinstance(ego_size, bool) or not isinstance(ego_size, int | np.integer):
             raise MapError(f"ego_size must be an int, got {ego_size!r}")
         if ego_size < 1:
             raise MapError(f"ego_size must be >= 1, got {ego_size}")
+        if (
+            isinstance(tile_size, bool)
+            or not isinstance(tile_size, int | np.integer)
+            or tile_size < 8
+            or tile_size & (tile_size - 1)
+        ):
+            raise MapError(f"tile_size must be a power of two >= 8, got {tile_size!r}")
         res = check_float(resolution, "resolution", 0.0, 1e3, open_low=True)
         if isinstance(num_classes, bool) or not isinstance(num_classes, int | np.integer):
             raise MapError(f"num_classes must be an int, got {num_classes!r}")
@@ -122,8 +144,16 @@ class GlobalRegionMap:
             raise MapError(f"center must be (x, y) metres, got {center!r}") from exc
         if not (math.isfinite(cx) and math.isfinite(cy)):
             raise MapError(f"center must be finite, got {center!r}")
-        self.frame = GridFrame.centered(int(size), res, (cx, cy))
+        if max(abs(cx), abs(cy)) > MAX_EXTENT_M:
+            raise MapError(f"center {center!r} is beyond the {MAX_EXTENT_M:g} m sanity bound")
         self.center = (cx, cy)
+        self._size = None if size is None else int(size)
+        if self._size is None:
+            self._view_frame: GridFrame | None = None
+            self.lattice = GridFrame(1, 1, res, cx, cy)
+        else:
+            self._view_frame = GridFrame.centered(self._size, res, (cx, cy))
+            self.lattice = GridFrame(1, 1, res, self._view_frame.x0, self._view_frame.y0)
         self.num_classes = int(num_classes)
         self.ego_size = int(ego_size)
         self.explored_threshold = check_float(explored_threshold, "explored_threshold", 0, 1)
@@ -138,36 +168,94 @@ class GlobalRegionMap:
         self.keyframes = KeyframeStore()
         self.num_integrated = 0
         self.backend = Backend.resolve(backend)
+        self.tile_size = int(tile_size)
+        self._shift = self.tile_size.bit_length() - 1
+        self._max_cells = math.ceil(MAX_EXTENT_M / res) + 2 * self.ego_size + self.fusion.margin
         self._stepper = FusedStepper()
-        self.reset()
+        self._scratch_fusion = self.fusion.spawn()
+        self._scratch_occupancy = self.occupancy_layer.spawn()
+        self._tiles = TileStore(self._blank_tile(), self.tile_size)
+        self.fusion.reset((1, 1))
+        self.occupancy_layer.reset((1, 1))
+
+    def _blank_tile(self) -> dict[str, NDArray[Any]]:
+        """The fresh state of one tile, by ``fusion/<name>`` / ``occupancy/<name>``."""
+        t = self.tile_size
+        fusion = self.fusion.spawn()
+        fusion.reset((t, t))
+        occ = self.occupancy_layer.spawn()
+        occ.reset((t, t))
+        out = {f"fusion/{k}": np.asarray(v) for k, v in fusion.state().items()}
+        out.update({f"occupancy/{k}": np.asarray(v) for k, v in occ.state().items()})
+        return out
 
     # ----------------------------------------------------------------------- properties
     @property
-    def size(self) -> int:
-        return self.frame.rows
+    def size(self) -> int | None:
+        """G of the view frame, or None for a map without one."""
+        return self._size
 
     @property
-    def resolution(self) -> float:
-        return self.frame.resolution
+    def frame(self) -> GridFrame:
+        """The :class:`GridFrame` of ``window=None`` reads: the view frame of a sized map,
+        else the bounding box of the allocated tiles (it grows with the map)."""
+        if self._view_frame is not None:
+            return self._view_frame
+        return self.frame_of(self.extent())
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.frame.shape
 
+    def extent(self) -> Window:
+        """Lattice window of ``window=None`` reads: the view frame's cells for a sized map,
+        else the bounding box of the allocated tiles (the tile at the anchor when empty)."""
+        if self._size is not None:
+            return Window(0, self._size, 0, self._size)
+        ext = self._tiles.extent()
+        return Window(0, self.tile_size, 0, self.tile_size) if ext is None else ext
+
+    @property
+    def num_tiles(self) -> int:
+        """Tiles allocated so far."""
+        return len(self._tiles)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of map state in the allocated tiles (keyframes aside: ``keyframes.nbytes``)."""
+        return self._tiles.nbytes
+
     def reset(self) -> None:
-        """Forget all evidence and keyframes (lazy zero state)."""
-        self.fusion.reset(self.frame.shape)
-        self.occupancy_layer.reset(self.frame.shape)
+        """Forget all evidence, tiles and keyframes."""
+        self._tiles = self._tiles.clone_empty()
         self.keyframes.clear()
         self.num_integrated = 0
 
     # --------------------------------------------------------------------------- update
-    def window_for(self, pose: ArrayLike) -> Window:
-        """The window :meth:`integrate` would touch for ``pose`` (may lie outside the map)."""
+    def check_pose(self, pose: ArrayLike) -> NDArray[np.float64]:
+        """``pose`` as a ``(3,)`` float64 ``(x, y, θ)``.
+
+        Raises:
+            MapError: malformed, not finite, or farther than :data:`MAX_EXTENT_M` from the
+                map's anchor in x or y.
+        """
         p = validate_pose(pose)
-        return ego_support_window(
-            p, self.frame, self.ego_size, self.resolution, pad=self.fusion.margin
+        dx, dy = p[0] - self.lattice.x0, p[1] - self.lattice.y0
+        if max(abs(dx), abs(dy)) > MAX_EXTENT_M:
+            raise MapError(
+                f"pose {tuple(float(v) for v in p)} is beyond the {MAX_EXTENT_M:g} m sanity "
+                "bound of the map"
+            )
+        return p
+
+    def _geometry(self, pose: NDArray[np.float64]) -> WarpGeometry:
+        return warp_geometry(
+            pose, self.lattice, self.ego_size, self.resolution, self.fusion.margin, False
         )
+
+    def window_for(self, pose: ArrayLike) -> Window:
+        """The window (lattice cells) :meth:`integrate` would touch for ``pose``."""
+        return self._geometry(self.check_pose(pose)).window
 
     def integrate(
         self, ego_map: NDArray[np.float32], pose: ArrayLike, keyframe_id: int | None = None
@@ -178,81 +266,92 @@ class GlobalRegionMap:
             ego_map: ``(2 + C, L, L)`` float32: occupancy probability, explored probability,
                 C region probabilities summing to one (±:data:`PROB_SUM_TOL`) where
                 explored > 0. Agent in cell ``(L - 1, L // 2)`` facing up, 5 cm cells.
-            pose: ``(x, y, θ)`` of the agent in the world frame (metres, radians).
+            pose: ``(x, y, θ)`` of the agent in the world frame (metres, radians), within
+                :data:`MAX_EXTENT_M` of the anchor.
             keyframe_id: id of the pose (e.g. the pose-graph node); stored with the ego map
                 when ``keep_keyframes`` (default: one more than the largest stored id);
                 ignored otherwise.
 
         Returns:
-            The window touched and the keyframe id stored (None without keyframes).
+            The window touched (lattice cells) and the keyframe id stored (None without
+            keyframes).
 
         Raises:
             MapError: bad shapes/dtypes, NaN/inf, probabilities out of range or not summing to
-                one, a label-count mismatch, a duplicate keyframe id, or a window outside the
-                map. The map is unchanged when it raises.
+                one, a label-count mismatch, a duplicate keyframe id, or a pose that is not
+                finite or beyond the sanity bound. The map is unchanged when it raises.
         """
+        fast = self.backend is Backend.NUMBA and supports(self.fusion, self.occupancy_layer)
         # numba path without keyframes: one compiled pass builds the warp's input and screens
         # the values; the numpy validator runs (and names the problem) only if it flags any.
-        preloaded = (
-            not self.keep_keyframes
-            and self.backend is Backend.NUMBA
-            and supports(self.fusion, self.occupancy_layer)
-        )
+        preloaded = fast and not self.keep_keyframes
         if preloaded:
             ego = check_ego_layout(ego_map, self.num_classes, self.ego_size)
             if self._stepper.load(ego, PROB_SUM_TOL):
                 validate_ego_map(ego, self.num_classes, self.ego_size, PROB_SUM_TOL)
         else:
             ego = validate_ego_map(ego_map, self.num_classes, self.ego_size, PROB_SUM_TOL)
-        p = validate_pose(pose)
+        p = self.check_pose(pose)
         kid: int | None = None
         if self.keep_keyframes:
             kid = self.keyframes.next_id() if keyframe_id is None else keyframe_id
             kid = self.keyframes.check_new_id(kid)
-        # raises MapError if the window is outside, before any change
-        warp = self._prepare(p, self.occupancy_layer, self.fusion)
-        stored = None
-        if self.keep_keyframes:
+        geometry = self._geometry(p)
+        # ---- state changes start here (every check above passed) ----
+        frame: Keyframe | None = None
+        if kid is not None:
             stored = quantize(ego)
+            frame = compress(kid, stored, p)
             ego = stored.astype(np.float32)
-        if preloaded and isinstance(warp, WarpGeometry):
-            self._stepper.run(warp, self.occupancy_layer, self.fusion)
-        else:
-            self._apply(warp, ego, self.occupancy_layer, self.fusion)
-        if kid is not None and stored is not None:
-            self.keyframes.add(kid, stored, p)
+        self._tiles.allocate(self._tiles.keys_over(geometry.window))
+        self._fuse(self._tiles, p, geometry, ego, loaded=preloaded)
+        if frame is not None:
+            self.keyframes.add(frame)
         self.num_integrated += 1
-        return IntegrationResult(warp.window, kid)
+        return IntegrationResult(geometry.window, kid)
 
-    def _warp(self, pose: NDArray[np.float64]) -> Warp:
-        return compute_warp(pose, self.frame, self.ego_size, self.resolution, self.fusion.margin)
-
-    def _prepare(
-        self, pose: NDArray[np.float64], occupancy: OccupancyLayer, fusion: FusionStrategy
-    ) -> Warp | WarpGeometry:
-        """The numba path's warp constants or the numpy path's warp matrix for ``pose``."""
-        if self.backend is Backend.NUMBA and supports(fusion, occupancy):
-            return warp_geometry(pose, self.frame, self.ego_size, self.resolution, fusion.margin)
-        return self._warp(pose)
-
-    def _apply(
+    def _fuse(
         self,
-        warp: Warp | WarpGeometry,
+        tiles: TileStore,
+        pose: NDArray[np.float64],
+        geometry: WarpGeometry,
         ego: F32,
-        occupancy: OccupancyLayer,
-        fusion: FusionStrategy,
+        *,
+        loaded: bool = False,
+        only: set[tuple[int, int]] | None = None,
     ) -> None:
-        if isinstance(warp, WarpGeometry):
-            self._stepper.step(warp, ego, occupancy, fusion)
+        """Fuse a validated ego map at ``pose`` into the allocated tiles of ``tiles`` under
+        the window (those in ``only`` when given; other cells are left unchanged)."""
+        window = geometry.window
+        if self.backend is Backend.NUMBA and supports(self.fusion, self.occupancy_layer):
+            if not loaded:
+                self._stepper.load(ego, 0.0)
+            lut = tiles.lut(window, only)
+            t = self.tile_size
+            origin = ((window.r0 // t) * t, (window.c0 // t) * t)
+            self._stepper.run(
+                geometry, tiles.pools, lut, origin, self._shift, self.occupancy_layer, self.fusion
+            )
             return
+        # The numpy reference path: the strategies' own update on a dense copy of the window.
+        warp = compute_warp(
+            pose, self.lattice, self.ego_size, self.resolution, self.fusion.margin, False
+        )
+        arrays = tiles.gather(window)
+        h, w = window.shape
+        fusion, occupancy = self._bind(arrays, (h, w))
         evidence = warp.apply(ego)
-        occupancy.integrate(warp.window, evidence)
-        window = warp.window
+        local = Window(0, h, 0, w)
+        occupancy.integrate(local, evidence)
+        target = local
         if getattr(fusion, "zero_weight_noop", False) and fusion.margin == 0:
             # Cells with weight 0 would not change: fuse only their bounding box (often half
             # of a rotated window; bit-identical result).
-            evidence, window = crop_evidence(evidence, window)
-        fusion.integrate(window, evidence, validate=False)
+            evidence, target = crop_evidence(evidence, local)
+        fusion.integrate(target, evidence, validate=False)
+        if not isinstance(fusion, BaseFusion):
+            arrays.update({f"fusion/{k}": np.asarray(v) for k, v in fusion.state().items()})
+        tiles.scatter(window, arrays, only)
 
     def rebuild(self, poses: Mapping[int, ArrayLike] | ArrayLike) -> None:
         """Recompute the map from the stored keyframes at corrected poses.
@@ -262,12 +361,13 @@ class GlobalRegionMap:
                 ignored), or an ``(N, 3)`` array whose row ``k`` is the pose of id ``k``
                 (e.g. all pose-graph nodes; every stored id must be ``< N``).
 
-        The keyframes are re-fused in their original order; the result equals integrating the
-        same ego maps step by step at these poses. The stored poses are updated.
+        Only the tiles under the old or new window of a keyframe whose pose changed are
+        rebuilt, from the keyframes (in their original order) whose new window touches them;
+        the result equals integrating the same ego maps step by step at these poses (tiles no
+        window touches any more are dropped). The stored poses are updated.
 
         Raises:
-            MapError: no keyframes kept, a missing id, a bad pose, or a window outside the
-                map; the map is unchanged then.
+            MapError: no keyframes kept, a missing id, or a bad pose; the map is unchanged.
         """
         if not self.keep_keyframes:
             raise MapError("rebuild needs keep_keyframes=True")
@@ -277,7 +377,7 @@ class GlobalRegionMap:
             for kid in ids:
                 if kid not in poses:
                     raise MapError(f"rebuild poses lack keyframe id {kid}")
-                new_poses[kid] = validate_pose(poses[kid])
+                new_poses[kid] = self.check_pose(poses[kid])
         else:
             try:
                 arr = np.asarray(poses, dtype=np.float64)
@@ -288,215 +388,57 @@ class GlobalRegionMap:
             if ids and max(ids) >= arr.shape[0]:
                 raise MapError(f"rebuild poses have {arr.shape[0]} rows; keyframe id {max(ids)}")
             for kid in ids:
-                new_poses[kid] = validate_pose(arr[kid])
-        for p in new_poses.values():
-            window = ego_support_window(
-                p, self.frame, self.ego_size, self.resolution, self.fusion.margin
-            )
-            check_window(window, self.frame, p)
-        fusion = self.fusion.spawn()
-        fusion.reset(self.frame.shape)
-        occupancy = self.occupancy_layer.spawn()
-        occupancy.reset(self.frame.shape)
-        for frame in self.keyframes:
-            warp = self._prepare(new_poses[frame.id], occupancy, fusion)
-            self._apply(warp, frame.ego_map.astype(np.float32), occupancy, fusion)
-        self.fusion = fusion
-        self.occupancy_layer = occupancy
+                new_poses[kid] = self.check_pose(arr[kid])
+        frames = list(self.keyframes)
+        geometries = {f.id: self._geometry(new_poses[f.id]) for f in frames}
+        keys_of = {f.id: set(self._tiles.keys_over(geometries[f.id].window)) for f in frames}
+        dirty: set[tuple[int, int]] = set()
+        for f in frames:
+            if not np.array_equal(f.pose, new_poses[f.id]):
+                dirty |= keys_of[f.id]
+                dirty |= set(self._tiles.keys_over(self._geometry(f.pose).window))
+        wanted: set[tuple[int, int]] = set().union(*keys_of.values()) if frames else set()
+        # The new tiles are built beside the old ones and swapped in at the end.
+        tiles = self._tiles.clone_empty()
+        keep = sorted(k for k in wanted if k not in dirty and k in self._tiles.slots)
+        tiles.allocate(keep)
+        for key in keep:
+            src, dst = self._tiles.slots[key], tiles.slots[key]
+            for name, pool in tiles.pools.items():
+                pool[dst] = self._tiles.pools[name][src]
+        redo = dirty & wanted
+        tiles.allocate(sorted(redo))
+        for f in frames:
+            if redo & keys_of[f.id]:
+                ego = f.ego_map.astype(np.float32)
+                self._fuse(tiles, new_poses[f.id], geometries[f.id], ego, only=redo)
+        self._tiles = tiles
         self.keyframes.set_poses(new_poses)
-        log.debug("rebuilt map from %d keyframes", len(ids))
-
-    # -------------------------------------------------------------------------- outputs
-    def _index(self, window: Window | None) -> Index:
-        if window is None:
-            return (slice(None), slice(None))
-        if (
-            window.r0 < 0
-            or window.c0 < 0
-            or window.r1 > self.frame.rows
-            or window.c1 > self.frame.cols
-            or window.r0 >= window.r1
-            or window.c0 >= window.c1
-        ):
-            raise MapError(f"window {window} is empty or outside the {self.shape} map")
-        return window.slices
-
-    def _explored_at(self, index: Index) -> NDArray[np.bool_]:
-        explored = self.occupancy_layer.explored(index) >= self.explored_threshold
-        return np.asarray(explored & self.fusion.observed(index))
-
-    def explored_mask(self, window: Window | None = None) -> NDArray[np.bool_]:
-        """``(H, W)`` cells counted explored: explored probability ≥ ``explored_threshold``
-        and some region evidence received."""
-        return self._explored_at(self._index(window))
-
-    def explored(self, window: Window | None = None) -> F32:
-        """``(H, W)`` explored probability."""
-        return self.occupancy_layer.explored(self._index(window))
-
-    def occupancy(self, window: Window | None = None) -> F32:
-        """``(H, W)`` occupancy probability (0 where never explored)."""
-        return self.occupancy_layer.occupancy(self._index(window))
-
-    def probabilities(self, window: Window | None = None) -> F32:
-        """``(C, H, W)`` fused region distribution; sums to one where explored, zeros
-        elsewhere (``window`` None: the whole map)."""
-        index = self._index(window)
-        probs = self.fusion.probabilities(index)
-        probs = np.where(self._explored_at(index), probs, np.float32(0.0))
-        return np.ascontiguousarray(probs, dtype=np.float32)
-
-    def argmax(self, window: Window | None = None) -> NDArray[np.int64]:
-        """``(H, W)`` most probable label id, ``-1`` (NO_LABEL) where unexplored."""
-        index = self._index(window)
-        labels = self.fusion.probabilities(index).argmax(axis=0)
-        return np.where(self._explored_at(index), labels, NO_LABEL).astype(np.int64)
-
-    def uncertainty(self, window: Window | None = None) -> F32:
-        """``(H, W)`` entropy (nats) of the fused distribution; ``log C`` where unexplored."""
-        index = self._index(window)
-        h = self.fusion.uncertainty(index)
-        return np.where(self._explored_at(index), h, np.float32(math.log(self.num_classes)))
-
-    def variance(self, window: Window | None = None) -> F32:
-        """``(C, H, W)`` Dirichlet predictive variance ``E(1 - E)/(Σα + 1)`` (Dirichlet only)."""
-        if not isinstance(self.fusion, DirichletFusion):
-            raise MapError(f"variance needs Dirichlet fusion, this map uses {self.fusion.name}")
-        return self.fusion.variance(self._index(window))
-
-    def confidence(self, window: Window | None = None) -> F32:
-        """``(H, W)`` total Dirichlet evidence ``Σ n`` (Dirichlet only)."""
-        if not isinstance(self.fusion, DirichletFusion):
-            raise MapError(f"confidence needs Dirichlet fusion, this map uses {self.fusion.name}")
-        return self.fusion.confidence(self._index(window))
-
-    def as_ego_layout(self, window: Window | None = None) -> F32:
-        """``(2 + C, H, W)``: occupancy, explored probability, region distribution."""
-        return np.concatenate(
-            [self.occupancy(window)[None], self.explored(window)[None], self.probabilities(window)]
-        ).astype(np.float32)
-
-    def to_rgb(self, window: Window | None = None) -> NDArray[np.uint8]:
-        """``(H, W, 3)`` uint8: label colours (:func:`semreg.labels.colorize`) of the argmax,
-        white where unexplored. Needs C = 14 (semreg's palette)."""
-        if self.num_classes != len(LABELS):
-            raise MapError("to_rgb needs semreg's 14 labels (its colour palette)")
-        return colorize(self.argmax(window))
-
-    # -------------------------------------------------------------------------- queries
-    def _points_index(self, xy: ArrayLike) -> tuple[Index, NDArray[np.bool_]]:
-        try:
-            pts = np.asarray(xy, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise MapError("points must be numeric (N, 2) world metres") from exc
-        if pts.ndim != 2 or pts.shape[1] != 2:
-            raise MapError(f"points must have shape (N, 2), got {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            raise MapError("points must be finite")
-        rc = self.frame.world_to_cell(pts)
-        inside = self.frame.contains(rc)
-        r = np.where(inside, rc[:, 0], 0).astype(np.intp)
-        c = np.where(inside, rc[:, 1], 0).astype(np.intp)
-        return (r, c), inside
-
-    def probabilities_at(self, xy: ArrayLike) -> F32:
-        """``(N, C)`` distribution of the cells nearest world points ``xy (N, 2)`` metres;
-        zeros where unexplored or outside the map."""
-        index, inside = self._points_index(xy)
-        probs = self.fusion.probabilities(index)
-        ok = inside & self._explored_at(index)
-        return np.where(ok, probs, np.float32(0.0)).T.astype(np.float32)
-
-    def labels_at(self, xy: ArrayLike) -> NDArray[np.int64]:
-        """``(N,)`` argmax label id at world points ``xy (N, 2)``; -1 unexplored/outside."""
-        index, inside = self._points_index(xy)
-        labels = self.fusion.probabilities(index).argmax(axis=0)
-        ok = inside & self._explored_at(index)
-        return np.where(ok, labels, NO_LABEL).astype(np.int64)
-
-    def explored_at(self, xy: ArrayLike) -> NDArray[np.bool_]:
-        """``(N,)`` whether the cells nearest world points ``xy (N, 2)`` are explored."""
-        index, inside = self._points_index(xy)
-        return inside & self._explored_at(index)
-
-    def sample_cells(self, rows: NDArray[np.intp], cols: NDArray[np.intp]) -> F32:
-        """``(2 + C, *rows.shape)`` ego-layout values at integer cells (zeros outside)."""
-        r = np.asarray(rows)
-        c = np.asarray(cols)
-        inside = (r >= 0) & (r < self.frame.rows) & (c >= 0) & (c < self.frame.cols)
-        rr = np.where(inside, r, 0).astype(np.intp).ravel()
-        cc = np.where(inside, c, 0).astype(np.intp).ravel()
-        index: Index = (rr, cc)
-        ok = inside.ravel() & self._explored_at(index)
-        out = np.zeros((2 + self.num_classes, rr.size), dtype=np.float32)
-        out[0] = np.where(inside.ravel(), self.occupancy_layer.occupancy(index), 0.0)
-        out[1] = np.where(inside.ravel(), self.occupancy_layer.explored(index), 0.0)
-        out[2:] = np.where(ok, self.fusion.probabilities(index), 0.0)
-        return out.reshape(2 + self.num_classes, *r.shape)
-
-    def crop(self, pose: ArrayLike, size: int = EGO_MAP_SIZE, rotate: bool = True) -> F32:
-        """A ``(2 + C, size, size)`` ego-layout crop around ``pose`` (nearest cells).
-
-        The agent sits in the centre cell ``(size // 2, size // 2)``. With ``rotate`` the crop
-        is egocentric (agent facing up, column decreasing = left); otherwise north-up (world
-        +y up, +x right, like the global map). Cells outside the map read as unexplored.
-        """
-        p = validate_pose(pose)
-        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
-            raise MapError(f"crop size must be a positive int, got {size!r}")
-        half = size // 2
-        a = np.arange(size, dtype=np.float64)
-        up = (half - a)[:, None] * self.resolution  # metres "up" in the crop, per row
-        right = (a - half)[None, :] * self.resolution  # metres "right", per column
-        if rotate:
-            c, s = math.cos(p[2]), math.sin(p[2])
-            # up = forward (base +x), right = -left (base -y)
-            x = p[0] + c * up + s * right
-            y = p[1] + s * up - c * right
-        else:
-            x = np.broadcast_to(p[0] + right, (size, size))
-            y = np.broadcast_to(p[1] + up, (size, size))
-        rc = self.frame.world_to_cell(np.stack([x.ravel(), y.ravel()], axis=1))
-        return self.sample_cells(
-            rc[:, 0].reshape(size, size).astype(np.intp),
-            rc[:, 1].reshape(size, size).astype(np.intp),
-        )
-
-    def on_frame(self, frame: GridFrame) -> tuple[F32, NDArray[np.bool_]]:
-        """The map sampled (nearest cell) on another grid ``frame`` (e.g. a house's ground
-        truth): ``(C, H, W)`` probabilities and ``(H, W)`` explored mask; outside → unexplored."""
-        rows = np.arange(frame.rows, dtype=np.float64)
-        cols = np.arange(frame.cols, dtype=np.float64)
-        ys = frame.y0 - rows * frame.resolution
-        xs = frame.x0 + cols * frame.resolution
-        r = np.floor((self.frame.y0 - ys) / self.resolution + 0.5).astype(np.intp)
-        c = np.floor((xs - self.frame.x0) / self.resolution + 0.5).astype(np.intp)
-        rr, cc = np.meshgrid(r, c, indexing="ij")
-        sampled = self.sample_cells(rr, cc)
-        explored = self.sample_explored_mask(rr, cc)
-        return sampled[2:], explored
-
-    def sample_explored_mask(
-        self, rows: NDArray[np.intp], cols: NDArray[np.intp]
-    ) -> NDArray[np.bool_]:
-        """Explored mask at integer cells (False outside the map)."""
-        r = np.asarray(rows)
-        c = np.asarray(cols)
-        inside = (r >= 0) & (r < self.frame.rows) & (c >= 0) & (c < self.frame.cols)
-        rr = np.where(inside, r, 0).astype(np.intp)
-        cc = np.where(inside, c, 0).astype(np.intp)
-        index: Index = (rr, cc)
-        return np.asarray(inside & self._explored_at(index))
+        log.debug("rebuilt %d of %d tiles from %d keyframes", len(redo), len(wanted), len(ids))
 
     # ------------------------------------------------------------------------------ I/O
     def state_arrays(self) -> dict[str, NDArray[Any]]:
-        """All state arrays, prefixed ``fusion/`` and ``occupancy/`` (views)."""
-        out: dict[str, NDArray[Any]] = {}
-        for k, v in self.fusion.state().items():
-            out[f"fusion/{k}"] = v
-        for k, v in self.occupancy_layer.state().items():
-            out[f"occupancy/{k}"] = v
-        return out
+        """The sparse state: ``tiles/keys (N, 2)`` int64 tile coordinates (sorted) and every
+        state array of those tiles, ``fusion/<name> (N, ..., T, T)`` and
+        ``occupancy/<name> (N, T, T)`` (copies). Dense arrays over a window:
+        :meth:`state_over`."""
+        return self._tiles.to_arrays()
+
+    def load_state_arrays(self, arrays: Mapping[str, NDArray[Any]]) -> None:
+        """Replace the tiles by ``arrays`` as returned by :meth:`state_arrays`.
+
+        Raises:
+            MapError: missing or extra names, wrong shapes/dtypes, duplicate keys, NaN/inf;
+                the map is unchanged then.
+        """
+        if "tiles/keys" not in arrays:
+            raise MapError("state arrays lack tiles/keys")
+        tiles = self._tiles.clone_empty()
+        tiles.load_arrays(
+            np.asarray(arrays["tiles/keys"]),
+            {k: np.asarray(v) for k, v in arrays.items() if k != "tiles/keys"},
+        )
+        self._tiles = tiles
 
     def save(self, path: str | os.PathLike[str], compress: bool = True) -> None:
         """Write the map to one versioned ``.npz`` file atomically (see :mod:`semreg.maps.io`)."""
@@ -506,10 +448,11 @@ class GlobalRegionMap:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> GlobalRegionMap:
-        """Read a map written by :meth:`save`; :class:`~semreg.errors.FormatError` if foreign."""
+        """Read a map written by :meth:`save` (or a dense file of the previous format);
+        :class:`~semreg.errors.FormatError` if foreign."""
         from semreg.maps.io import load_map
 
         return load_map(path)
 
 
-__all__ = ["GlobalRegionMap", "IntegrationResult", "default_labels"]
+__all__ = ["MAX_EXTENT_M", "GlobalRegionMap", "IntegrationResult", "default_labels"]

@@ -1,14 +1,19 @@
 """Map files: a versioned single-file ``.npz``, ROS map_server PGM + YAML, PNG with legend.
 
-``.npz`` layout (format ``semreg.global_map``, :data:`FORMAT_VERSION`), written atomically
-through :mod:`semreg._io`, read with ``allow_pickle=False``:
+``.npz`` layout (format ``semreg.global_map``, :data:`FORMAT_VERSION` = 2, the sparse form),
+written atomically through :mod:`semreg._io`, read with ``allow_pickle=False``:
 
-* ``format_version`` int64 scalar; ``meta`` a JSON string: size, resolution, centre, origin
-  ``(x0, y0)`` (world metres of the centre of cell (0, 0)), labels, ego size, explored
-  threshold, fusion name + parameters, occupancy parameters, keyframe flag, step count;
+* ``format_version`` int64 scalar; ``meta`` a JSON string: size (None without a view frame),
+  resolution, centre, lattice anchor ``(ax, ay)`` (world metres of the centre of lattice cell
+  (0, 0)), tile size, labels, ego size, explored threshold, fusion name + parameters,
+  occupancy parameters, keyframe flag, step count;
 * ``labels`` the label names (unicode array);
-* ``fusion__<name>`` / ``occupancy__<name>`` the state arrays (raw dtypes: bit-exact);
-* ``keyframes__ids | __ego_maps | __poses`` when keyframes are kept.
+* ``tiles__keys (N, 2)`` int64 tile coordinates, ``fusion__<name> (N, ..., T, T)`` /
+  ``occupancy__<name> (N, T, T)`` the tiles' state (raw dtypes: bit-exact);
+* ``keyframes__<name>`` the compact keyframes (:meth:`KeyframeStore.to_arrays`) when kept.
+
+Version 1 files (dense ``(..., G, G)`` state and dense float16 keyframes) still load: the
+dense arrays are cut into tiles (tiles holding only fresh state are not allocated).
 """
 
 from __future__ import annotations
@@ -34,7 +39,9 @@ if TYPE_CHECKING:
     from semreg.maps.global_map import GlobalRegionMap
 
 FORMAT_NAME = "semreg.global_map"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: The dense format this reader still converts.
+DENSE_FORMAT_VERSION = 1
 
 #: ROS map_server trinary values and thresholds (``negate: 0``; p = (255 - v) / 255).
 PGM_OCCUPIED, PGM_FREE, PGM_UNKNOWN = 0, 254, 205
@@ -44,14 +51,14 @@ OCCUPIED_THRESH, FREE_THRESH = 0.65, 0.196
 # ------------------------------------------------------------------------------------- npz
 def save_map(gmap: GlobalRegionMap, path: str | os.PathLike[str], compress: bool = True) -> None:
     """Write ``gmap`` to ``path`` (one ``.npz`` file, atomically; the suffix is not changed)."""
-    frame = gmap.frame
     meta: dict[str, Any] = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
-        "size": frame.rows,
-        "resolution": frame.resolution,
+        "size": gmap.size,
+        "resolution": gmap.resolution,
         "center": list(gmap.center),
-        "origin": [frame.x0, frame.y0],
+        "anchor": [gmap.lattice.x0, gmap.lattice.y0],
+        "tile_size": gmap.tile_size,
         "labels": list(gmap.labels),
         "num_classes": gmap.num_classes,
         "ego_size": gmap.ego_size,
@@ -77,7 +84,7 @@ def save_map(gmap: GlobalRegionMap, path: str | os.PathLike[str], compress: bool
 def load_map(
     path: str | os.PathLike[str], expected_labels: Sequence[str] | None = LABELS
 ) -> GlobalRegionMap:
-    """Read a map written by :func:`save_map`.
+    """Read a map written by :func:`save_map`, or a dense file of format version 1.
 
     Args:
         path: the ``.npz`` file.
@@ -102,16 +109,18 @@ def load_map(
         version = int(files["format_version"])
     except (TypeError, ValueError) as exc:
         raise FormatError(f"{p}: unreadable format_version") from exc
-    if version != FORMAT_VERSION:
+    if version not in (FORMAT_VERSION, DENSE_FORMAT_VERSION):
         raise FormatError(
-            f"{p} has map format version {version}, this reader needs {FORMAT_VERSION}"
+            f"{p} has map format version {version}; this reader reads version "
+            f"{FORMAT_VERSION} (sparse tiles) and converts version {DENSE_FORMAT_VERSION} "
+            "(dense)"
         )
     try:
         meta = json.loads(str(files["meta"]))
     except json.JSONDecodeError as exc:
         raise FormatError(f"{p}: corrupt metadata") from exc
-    if meta.get("format") != FORMAT_NAME or meta.get("format_version") != FORMAT_VERSION:
-        raise FormatError(f"{p} is not a {FORMAT_NAME} v{FORMAT_VERSION} file")
+    if meta.get("format") != FORMAT_NAME or meta.get("format_version") != version:
+        raise FormatError(f"{p} is not a {FORMAT_NAME} v{version} file")
     labels = tuple(str(v) for v in files.get("labels", np.array([])))
     if labels != tuple(meta.get("labels", ())):
         raise FormatError(f"{p}: label arrays disagree with the metadata")
@@ -123,8 +132,9 @@ def load_map(
         fusion_params = dict(meta["fusion"]["params"])
         occ_params = dict(meta["occupancy"])
         mode = occ_params.pop("mode")
+        size = meta["size"]
         gmap = GlobalRegionMap(
-            size=int(meta["size"]),
+            size=None if size is None else int(size),
             resolution=float(meta["resolution"]),
             num_classes=int(meta["num_classes"]),
             fusion=str(meta["fusion"]["name"]),
@@ -136,20 +146,22 @@ def load_map(
             fusion_params=fusion_params,
             occupancy_params=occ_params,
             labels=labels,
+            tile_size=int(meta.get("tile_size", 64)),
         )
-        if [gmap.frame.x0, gmap.frame.y0] != list(meta["origin"]):
-            raise FormatError(f"{p}: origin {meta['origin']} disagrees with size/centre")
-        fusion_state = _prefixed(files, "fusion__")
-        occ_state = _prefixed(files, "occupancy__")
-        gmap.fusion.load_state(fusion_state)
-        gmap.occupancy_layer.load_state(occ_state)
-        for key, arr in gmap.state_arrays().items():
-            if tuple(arr.shape[-2:]) != gmap.shape:
-                raise FormatError(f"{p}: state {key} {arr.shape} does not match the map size")
+        anchor = meta["anchor"] if version == FORMAT_VERSION else meta["origin"]
+        if [gmap.lattice.x0, gmap.lattice.y0] != list(anchor):
+            raise FormatError(f"{p}: lattice anchor {anchor} disagrees with size/centre")
+        if version == FORMAT_VERSION:
+            state = {k.replace("__", "/", 1): v for k, v in files.items() if _is_state(k)}
+            gmap.load_state_arrays(state)
+        else:
+            _load_dense(gmap, files)
         if gmap.keep_keyframes:
-            gmap.keyframes = KeyframeStore.from_arrays(
-                files["keyframes__ids"], files["keyframes__ego_maps"], files["keyframes__poses"]
-            )
+            kf = _prefixed(files, "keyframes__")
+            if version == FORMAT_VERSION:
+                gmap.keyframes = KeyframeStore.from_arrays(kf)
+            else:
+                gmap.keyframes = KeyframeStore.from_dense(kf["ids"], kf["ego_maps"], kf["poses"])
         gmap.num_integrated = int(meta["num_integrated"])
     except FormatError:
         raise
@@ -158,23 +170,58 @@ def load_map(
     return gmap
 
 
+def _is_state(key: str) -> bool:
+    return key.startswith(("tiles__", "fusion__", "occupancy__"))
+
+
+def _load_dense(gmap: GlobalRegionMap, files: dict[str, NDArray[Any]]) -> None:
+    """Cut the dense ``(..., G, G)`` state of a version-1 file into tiles."""
+    dense = {k.replace("__", "/", 1): v for k, v in files.items() if _is_state(k)}
+    blank = gmap._tiles.blank
+    if set(dense) != set(blank):
+        raise FormatError(f"dense state holds {sorted(dense)}, expected {sorted(blank)}")
+    g = gmap.size
+    assert g is not None
+    for key, arr in dense.items():
+        if arr.shape != (*blank[key].shape[:-2], g, g) or arr.dtype != blank[key].dtype:
+            raise FormatError(f"dense state {key} {arr.dtype}{arr.shape} does not match the map")
+        if not np.all(np.isfinite(arr)):
+            raise FormatError(f"dense state {key} holds NaN or inf")
+    t = gmap.tile_size
+    window = Window(0, g, 0, g)
+    keys: list[tuple[int, int]] = []
+    for tile_key in gmap._tiles.keys_over(window):
+        i, j = tile_key
+        rs = slice(i * t, min((i + 1) * t, g))
+        cs = slice(j * t, min((j + 1) * t, g))
+        h, w = rs.stop - rs.start, cs.stop - cs.start
+        # A tile that holds only fresh state stays unallocated (reads give the same).
+        if any(np.any(a[..., rs, cs] != blank[k][..., :h, :w]) for k, a in dense.items()):
+            keys.append(tile_key)
+    gmap._tiles.allocate(keys)
+    gmap._tiles.scatter(window, dense, set(keys))
+
+
 def _prefixed(files: dict[str, NDArray[Any]], prefix: str) -> dict[str, NDArray[Any]]:
     return {k[len(prefix) :]: v for k, v in files.items() if k.startswith(prefix)}
 
 
 # ------------------------------------------------------------------------------ ROS PGM/YAML
 def explored_window(gmap: GlobalRegionMap, margin: int = 5) -> Window:
-    """Bounding box of the explored cells grown by ``margin`` (the whole map if none)."""
-    mask = gmap.explored(None) > 0.0
+    """Bounding box (lattice cells) of the explored cells grown by ``margin``, within the
+    map's :meth:`~GlobalRegionMap.extent` (the whole extent if nothing is explored)."""
+    ext = gmap.extent()
+    mask = gmap.explored(ext) > 0.0
     rows = np.flatnonzero(mask.any(axis=1))
     cols = np.flatnonzero(mask.any(axis=0))
     if rows.size == 0:
-        return Window(0, gmap.frame.rows, 0, gmap.frame.cols)
+        return ext
+    h, w = ext.shape
     return Window(
-        max(int(rows[0]) - margin, 0),
-        min(int(rows[-1]) + 1 + margin, gmap.frame.rows),
-        max(int(cols[0]) - margin, 0),
-        min(int(cols[-1]) + 1 + margin, gmap.frame.cols),
+        ext.r0 + max(int(rows[0]) - margin, 0),
+        ext.r0 + min(int(rows[-1]) + 1 + margin, h),
+        ext.c0 + max(int(cols[0]) - margin, 0),
+        ext.c0 + min(int(cols[-1]) + 1 + margin, w),
     )
 
 
@@ -207,8 +254,8 @@ def export_ros_map(
     values = occupancy_to_pgm_values(gmap.occupancy(win), explored)
     h, w = values.shape
     res = gmap.resolution
-    x0 = gmap.frame.x0 + win.c0 * res - res / 2.0
-    y0 = gmap.frame.y0 - (win.r1 - 1) * res - res / 2.0
+    x0 = gmap.lattice.x0 + win.c0 * res - res / 2.0
+    y0 = gmap.lattice.y0 - (win.r1 - 1) * res - res / 2.0
     header = f"P5\n{w} {h}\n255\n".encode("ascii")
     atomic_write_bytes(pgm_path, header + values.tobytes())
     yaml = (

@@ -294,15 +294,20 @@ def warp_geometry(
     ego_size: int,
     ego_resolution: float | None = None,
     pad: int = 0,
+    bounded: bool = True,
 ) -> WarpGeometry:
     """Window and constants of the inverse warp for ``pose`` (see :func:`compute_warp`).
 
+    With ``bounded=False`` only ``frame``'s origin and resolution matter (the tiled map's
+    lattice) and the window may have any sign.
+
     Raises:
-        MapError: if the window leaves the global map.
+        MapError: if ``bounded`` and the window leaves ``frame``.
     """
     ego_res = frame.resolution if ego_resolution is None else ego_resolution
     window = ego_support_window(pose, frame, ego_size, ego_res, pad)
-    check_window(window, frame, pose)
+    if bounded:
+        check_window(window, frame, pose)
     cos, sin = _snap_unit(math.cos(float(pose[2]))), _snap_unit(math.sin(float(pose[2])))
     res = frame.resolution
     return WarpGeometry(
@@ -322,6 +327,7 @@ def compute_warp(
     ego_size: int,
     ego_resolution: float | None = None,
     pad: int = 0,
+    bounded: bool = True,
 ) -> Warp:
     """Precompute the bilinear inverse warp of an ``L x L`` ego map placed at ``pose``.
 
@@ -331,11 +337,12 @@ def compute_warp(
         ego_size: ``L``; the agent sits in ego cell ``(L - 1, L // 2)`` facing up.
         ego_resolution: metres per ego cell (default: the global resolution).
         pad: extra cells of zero evidence around the support (for spatial kernels).
+        bounded: refuse a window outside ``frame`` (False: ``frame`` is only a lattice).
 
     Raises:
-        MapError: if the window leaves the global map.
+        MapError: if ``bounded`` and the window leaves ``frame``.
     """
-    geometry = warp_geometry(pose, frame, ego_size, ego_resolution, pad)
+    geometry = warp_geometry(pose, frame, ego_size, ego_resolution, pad, bounded)
     window = geometry.window
     h, w = window.shape
     cos, sin, k = geometry.cos, geometry.sin, geometry.scale

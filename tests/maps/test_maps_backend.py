@@ -78,6 +78,7 @@ def test_numba_and_numpy_backends_agree(fusion: str, params: dict, occupancy: st
     a, b = fast.state_arrays(), ref.state_arrays()
     assert a.keys() == b.keys()
     touched = 0
+    np.testing.assert_array_equal(a.pop("tiles/keys"), b.pop("tiles/keys"))
     for key in a:
         assert a[key].dtype == b[key].dtype == np.float32
         # atol: log-space arrays (Bayesian posterior, log-odds) hold exact zeros next to
@@ -142,7 +143,7 @@ def test_numba_bad_input_leaves_state_byte_identical() -> None:
     for ego, pose in [
         (bad_nan, np.zeros(3)),
         (bad_sum, np.zeros(3)),
-        (good, np.array([100.0, 0.0, 0.0])),  # window outside the map
+        (good, np.array([2e4, 0.0, 0.0])),  # beyond the sanity bound
         (good, np.array([0.0, np.inf, 0.0])),
         (good.astype(np.float64), np.zeros(3)),
     ]:

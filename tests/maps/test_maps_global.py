@@ -37,7 +37,7 @@ def test_integrate_touches_only_the_window_and_sums_to_one(fusion: str) -> None:
     res = gmap.integrate(random_ego(rng), np.array([0.3, -0.2, 0.7]))
     outside = np.ones(gmap.shape, bool)
     outside[res.window.slices] = False
-    for arr in gmap.state_arrays().values():
+    for arr in gmap.state_over().values():
         assert np.all(arr[..., outside] == 0.0)
     probs = gmap.probabilities()
     mask = gmap.explored_mask()
@@ -177,7 +177,7 @@ def _bad_inputs(gmap: GlobalRegionMap, rng: np.random.Generator):
     yield "pose inf", good, np.array([np.inf, 0.0, 0.0])
     yield "pose shape", good, np.array([0.0, 0.0])
     yield "pose text", good, "north"
-    yield "outside", good, np.array([14.0, 0.0, 0.0])
+    yield "beyond the sanity bound", good, np.array([0.0, -1.5e4, 0.0])
 
 
 @pytest.mark.parametrize("fusion", FUSIONS)
@@ -210,7 +210,7 @@ def test_bad_rebuild_leaves_state_byte_identical() -> None:
     bad: list[Any] = [
         {0: np.zeros(3), 1: np.zeros(3)},  # id 2 missing
         {0: np.zeros(3), 1: np.zeros(3), 2: np.array([np.nan, 0, 0])},
-        {0: np.zeros(3), 1: np.zeros(3), 2: np.array([100.0, 0, 0])},  # outside
+        {0: np.zeros(3), 1: np.zeros(3), 2: np.array([2e4, 0, 0])},  # beyond the bound
         np.zeros((2, 3)),
         np.zeros((3, 2)),
     ]

@@ -117,13 +117,15 @@ def test_unseen_cells_never_dilute_seen_ones() -> None:
         assert np.all(ev.probs[1][on] == 0.0)
 
 
-def test_window_outside_map_raises() -> None:
+def test_a_window_past_the_view_frame_grows_the_map_and_a_wild_pose_raises() -> None:
     gmap = GlobalRegionMap(size=201, num_classes=C)
     ego = one_hot_ego(0, C, L)
-    with pytest.raises(MapError, match="outside"):
-        gmap.integrate(ego, lattice_pose(gmap, 100, 195, 0.0))
-    with pytest.raises(MapError, match="outside"):
-        gmap.integrate(ego, np.array([100.0, 0.0, 0.0]))
+    res = gmap.integrate(ego, lattice_pose(gmap, 100, 195, 0.0))
+    assert res.window.c1 > gmap.frame.cols  # past the view frame: tiles beyond it
+    far = gmap.integrate(ego, np.array([100.0, 0.0, 0.0]))
+    assert gmap.argmax(far.window).max() == 0
+    with pytest.raises(MapError, match="sanity bound"):
+        gmap.integrate(ego, np.array([1e5, 0.0, 0.0]))
 
 
 @settings(max_examples=20, deadline=None)
