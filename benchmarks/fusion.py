@@ -1,15 +1,17 @@
 """Map-layer speed: steps/s per fusion strategy and ratios measured in the same run.
 
-For each strategy (moving average, Bayesian, Dirichlet) at G = 2001, L = 101, C = 14, one
-thread (numpy/scipy single-threaded kernels, numba kernels without ``parallel``,
-``torch.set_num_threads(1)``), for both map backends (``numba``: one fused compiled pass per
-step; ``numpy``: the reference implementation):
+For each strategy (moving average, Bayesian, Dirichlet), L = 101, C = 14, one thread
+(numpy/scipy single-threaded kernels, numba kernels without ``parallel``,
+``torch.set_num_threads(1)``), for both backends of the tiled map (``numba``: one fused
+compiled pass over the touched tiles per step; ``numpy``: the reference implementation):
 
-* ms per :meth:`GlobalRegionMap.integrate` step (validation + warp + fusion), steps/s;
+* ms per :meth:`GlobalRegionMap.integrate` step (validation + warp + fusion) on the tiled map
+  (no size; tiles allocated during the warm-up pass), steps/s;
+* ratio to the dense numba step the map used before tiles (the same fused pass over one
+  dense ``(C, G, G)`` state at G = 2001, ``benchmarks/dense_kernel.py``, timed here);
 * ratio to a full-map registration done the OccupancyAnticipation way (paste the ego map into
   a G x G canvas, ``affine_grid`` + ``grid_sample`` over the whole map, moving average over
   the whole map; torch, measured here);
-* ratio of the step time at G = 4001 to G = 2001 (only the window is touched: ~1);
 * ratio to a plain copy of the window's state bytes (the physical floor).
 
 Timing protocol: CPU time of this (single-threaded) process, ``time.process_time``, so that
@@ -26,10 +28,14 @@ Run: ``.venv/bin/python benchmarks/fusion.py [--quick]``.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import torch
@@ -37,8 +43,10 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 
 from semreg._io import atomic_write_json
-from semreg.maps import GlobalRegionMap, compute_warp
-from semreg.maps.fused import Backend, numba_available, warm_up
+from semreg.geometry import GridFrame
+from semreg.maps import GlobalRegionMap, OccupancyLayer, compute_warp, make_fusion
+from semreg.maps.fused import Backend, FusedStepper, kernel_params, numba_available, warm_up
+from semreg.maps.registration import check_ego_layout, warp_geometry
 
 FUSIONS = ("moving_average", "bayesian", "dirichlet")
 
@@ -51,7 +59,7 @@ class Row:
     steps_per_s: float
     registration_ms: float
     speedup_vs_full_map: float
-    ratio_large_to_default: float
+    ratio_to_dense_numba: float
     ratio_to_memcpy: float
 
 
@@ -104,13 +112,9 @@ def best_pass_ms(steps: dict[str, Callable[[int], None]], n: int, passes: int) -
     return {name: v * 1e3 for name, v in best.items()}
 
 
-def map_step(
-    fusion: str, size: int, egos: list, poses: list, backend: str = "numpy"
-) -> Callable[[int], None]:
-    """One :meth:`GlobalRegionMap.integrate` per call."""
-    gmap = GlobalRegionMap(
-        size=size, num_classes=egos[0].shape[0] - 2, fusion=fusion, backend=backend
-    )
+def map_step(fusion: str, egos: list, poses: list, backend: str = "numpy") -> Callable[[int], None]:
+    """One :meth:`GlobalRegionMap.integrate` per call on the tiled map (no size)."""
+    gmap = GlobalRegionMap(num_classes=egos[0].shape[0] - 2, fusion=fusion, backend=backend)
 
     def step(k: int) -> None:
         gmap.integrate(egos[k % len(egos)], poses[k])
@@ -118,12 +122,66 @@ def map_step(
     return step
 
 
-def registration_step(size: int, egos: list, poses: list) -> Callable[[int], None]:
-    """Window + warp + bilinear of all channels + normalised probabilities, no fusion."""
-    gmap = GlobalRegionMap(size=size, num_classes=egos[0].shape[0] - 2)
+def _dense_kernel() -> ModuleType:
+    """``benchmarks/dense_kernel.py`` (beside this file; loaded by path so that the tests,
+    which load this file by path too, find it)."""
+    name = "semreg_bench_dense_kernel"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            name, Path(__file__).with_name("dense_kernel.py")
+        )
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+def dense_state(fusion: str, size: int, num_classes: int) -> dict[str, NDArray]:
+    """Fresh dense ``(…, G, G)`` state of a strategy and the occupancy layer."""
+    strategy = make_fusion(fusion, num_classes)
+    occ = OccupancyLayer()
+    strategy.reset((size, size))
+    occ.reset((size, size))
+    out = {f"fusion/{k}": v for k, v in strategy.state().items()}
+    out.update({f"occupancy/{k}": v for k, v in occ.state().items()})
+    return out
+
+
+def dense_numba_step(fusion: str, size: int, egos: list, poses: list) -> Callable[[int], None]:
+    """The map step before tiles: layout check + padded product grid + the dense kernel."""
+    dense_fused_step = _dense_kernel().dense_fused_step
+    num_classes, ego_size = egos[0].shape[0] - 2, egos[0].shape[1]
+    strategy = make_fusion(fusion, num_classes)
+    occ = OccupancyLayer()
+    kind, names, (f0, f1, f2), has_clamp = kernel_params(strategy)
+    arrays = dense_state(fusion, size, num_classes)
+    frame = GridFrame.centered(size, 0.05, (0.0, 0.0))
+    stepper = FusedStepper()
+    f32 = np.float32
 
     def step(k: int) -> None:
-        warp = compute_warp(poses[k], gmap.frame, egos[0].shape[1])
+        ego = check_ego_layout(egos[k % len(egos)], num_classes, ego_size)
+        stepper.load(ego, 2e-3)
+        g = warp_geometry(poses[k], frame, ego_size, 0.05)
+        w = g.window
+        dense_fused_step(
+            stepper._buffer, ego_size, w.r0, w.r1, w.c0, w.c1, g.scale * g.cos,
+            g.scale * g.sin, g.cpx, g.rpy, 0, arrays["occupancy/occupancy"],
+            arrays["occupancy/explored"], f32(1.0 - occ.momentum),
+            f32(occ.explored_threshold), f32(occ.eps), f32(occ.clamp), kind,
+            arrays[f"fusion/{names[0]}"], arrays[f"fusion/{names[1]}"], f0, f1, f2, has_clamp,
+        )  # fmt: skip
+
+    return step
+
+
+def registration_step(size: int, egos: list, poses: list) -> Callable[[int], None]:
+    """Window + warp + bilinear of all channels + normalised probabilities, no fusion."""
+    frame = GridFrame.centered(size, 0.05, (0.0, 0.0))
+
+    def step(k: int) -> None:
+        warp = compute_warp(poses[k], frame, egos[0].shape[1])
         warp.apply(egos[k % len(egos)]).probs  # noqa: B018  (forces the lazy normalisation)
 
     return step
@@ -131,9 +189,9 @@ def registration_step(size: int, egos: list, poses: list) -> Callable[[int], Non
 
 def memcpy_step(fusion: str, size: int, egos: list, poses: list) -> Callable[[int], None]:
     """Copy the window's bytes of every state array (what one step must at least touch)."""
-    gmap = GlobalRegionMap(size=size, num_classes=egos[0].shape[0] - 2, fusion=fusion)
-    arrays = list(gmap.state_arrays().values())
-    windows = [gmap.window_for(p) for p in poses]
+    arrays = list(dense_state(fusion, size, egos[0].shape[0] - 2).values())
+    frame = GridFrame.centered(size, 0.05, (0.0, 0.0))
+    windows = [warp_geometry(p, frame, egos[0].shape[1]).window for p in poses]
     hmax = max(w.shape[0] for w in windows)
     wmax = max(w.shape[1] for w in windows)
     bufs = [np.empty((*a.shape[:-2], hmax, wmax), a.dtype) for a in arrays]
@@ -199,9 +257,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     torch.set_num_threads(1)
     num_classes, ego_size = 14, 101
     if args.quick:
-        size, large, steps, passes, reps = 501, 1001, args.steps or 12, 1, 1
+        size, steps, passes, reps = 501, args.steps or 12, 1, 1
     else:
-        size, large, steps, passes, reps = 2001, 4001, args.steps or 60, args.passes, 3
+        size, steps, passes, reps = 2001, args.steps or 60, args.passes, 3
     rng = np.random.default_rng(args.seed)
     egos = make_egos(rng, 4, num_classes, ego_size)
     poses = make_trajectory(rng, steps)
@@ -213,9 +271,10 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     rows = []
     for fusion in FUSIONS:
         timers = {"memcpy": memcpy_step(fusion, size, egos, poses)}
+        if numba_available():
+            timers["dense"] = dense_numba_step(fusion, size, egos, poses)
         for b in backends:
-            timers[b] = map_step(fusion, size, egos, poses, b)
-            timers[f"{b}/large"] = map_step(fusion, large, egos, poses, b)
+            timers[b] = map_step(fusion, egos, poses, b)
         times = best_pass_ms(timers, steps, passes)
         for b in backends:
             ms = times[b]
@@ -227,26 +286,26 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
                     steps_per_s=1e3 / ms,
                     registration_ms=reg_ms,
                     speedup_vs_full_map=full_ms / ms,
-                    ratio_large_to_default=times[f"{b}/large"] / ms,
+                    ratio_to_dense_numba=ms / times.get("dense", math.nan),
                     ratio_to_memcpy=ms / times["memcpy"],
                 )
             )
     print(
-        f"G={size} (large G={large}), L={ego_size}, C={num_classes}, {steps} steps x {passes} "
-        f"passes, 1 thread, seed {args.seed}"
+        f"tiled map (T = 64), dense baselines at G={size}, L={ego_size}, C={num_classes}, "
+        f"{steps} steps x {passes} passes, 1 thread, seed {args.seed}"
     )
     print(f"numba kernels compiled or loaded from cache in {compile_s:.2f} s (before timing)")
     print(f"full-map affine_grid + grid_sample + moving average (OA way): {full_ms:.1f} ms/step")
     print(f"window registration only, numpy (warp + bilinear + normalise): {reg_ms:.3f} ms/step")
     header = (
         f"{'fusion':<16}{'backend':<8}{'ms/step':>9}{'steps/s':>9}"
-        f"{'x faster than full map':>24}{f'G{large}/G{size}':>13}{'x memcpy':>10}"
+        f"{'x faster than full map':>24}{'x dense numba':>15}{'x memcpy':>10}"
     )
     print(header)
     for r in rows:
         print(
             f"{r.fusion:<16}{r.backend:<8}{r.ms_per_step:>9.3f}{r.steps_per_s:>9.0f}"
-            f"{r.speedup_vs_full_map:>24.0f}{r.ratio_large_to_default:>13.2f}"
+            f"{r.speedup_vs_full_map:>24.0f}{r.ratio_to_dense_numba:>15.2f}"
             f"{r.ratio_to_memcpy:>10.1f}"
         )
     if numba_available():
@@ -258,7 +317,6 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
             args.json,
             {
                 "size": size,
-                "large": large,
                 "full_map_ms": full_ms,
                 "compile_s": compile_s,
                 "rows": [asdict(r) for r in rows],

@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError, PipelineError
+from semreg.geometry import GridFrame
 from semreg.online.config import OnlineConfig
 from semreg.online.mapper import MAPPER_STAGES, OnlineRegionMapper, RegionClassifierLike, RegionMap
 
@@ -274,7 +275,6 @@ def run_spec(
     )
     online = spec.online.updated(
         camera={"hfov_deg": spec.hfov_deg, "camera_height": spec.camera_height},
-        map=map_section_for(house.frame, spec.online.map.resolution),
         localization={"options": sensor_localization_options(spec.online, spec.noise)},
     )
     spec = spec.model_copy(update={"online": online})
@@ -310,7 +310,9 @@ def run_spec(
     for k in MAPPER_STAGES:
         timings[k] = mapper.timings.get(k, 0.0)
 
-    rmap = mapper.region_map(crop=False)
+    # The map grows from the start pose with no size; the evaluation samples it on the
+    # house's frame plus a margin (ground truth the robot never had).
+    rmap = mapper.region_map(frame=evaluation_frame(house.frame, online.map.resolution))
     metrics = evaluate_region_map(rmap, house)
     trajectories = mapper.trajectories.as_arrays()
     pose_errors = pose_error_metrics(trajectories)
@@ -341,9 +343,17 @@ def make_house(house_seed: int, ambiguity: float | None = None) -> Any:
     return generate_house(house_seed, cfg)
 
 
+def evaluation_frame(house_frame: Any, resolution: float, margin_m: float = 6.0) -> GridFrame:
+    """The square grid the episode's region map is read on: a house's GridFrame plus
+    ``margin_m`` on every side, its cells on the ``resolution`` lattice (the map's too)."""
+    section = map_section_for(house_frame, resolution, margin_m)
+    return GridFrame.centered(section["size"], float(resolution), section["center"])
+
+
 def map_section_for(house_frame: Any, resolution: float, margin_m: float = 6.0) -> dict[str, Any]:
-    """Global-map size/centre covering a house's GridFrame plus ``margin_m`` on every side;
-    the centre sits on the ``resolution`` lattice so map and ground truth share cells."""
+    """Size/centre of a square grid covering a house's GridFrame plus ``margin_m`` on every
+    side; the centre sits on the ``resolution`` lattice so map and ground truth share cells
+    (:func:`evaluation_frame`; a map no longer needs it)."""
     res = float(resolution)
     rows, cols = house_frame.shape
     cx = house_frame.x0 + (cols - 1) * house_frame.resolution / 2.0

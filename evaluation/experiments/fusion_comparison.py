@@ -148,9 +148,10 @@ def compare_fusions(
         classifier=classifier,
         on_step=record,
     )
-    assert res.mapper is not None
+    assert res.mapper is not None and res.region_map is not None
     # Poses after any re-fusion: the recorded mapping trajectory is the corrected one.
     final_poses = res.mapper.trajectories.as_arrays()["estimate"]
+    eval_frame = res.region_map.frame
     base = res.spec.online
     gt: NDArray[np.int16] | None = None
     rows: list[dict[str, Any]] = []
@@ -162,10 +163,10 @@ def compare_fusions(
             cfg = base.updated(
                 map={"fusion": fusion, "fusion_params": dict(params), "keep_keyframes": False}
             )
-            gmap = build_global_map(cfg)
+            gmap = build_global_map(cfg, final_poses[0])
             for ego, pose in zip(seq, final_poses, strict=True):
                 gmap.integrate(ego, pose)
-            rmap = region_map_of(gmap, crop=False)
+            rmap = region_map_of(gmap, frame=eval_frame)
             if gt is None:
                 gt, _ = gt_on_frame(res.house, rmap.frame)
             metrics = evaluate_region_map(rmap, res.house)

@@ -91,6 +91,38 @@ def supports(fusion: object, occupancy: object) -> bool:
     return type(fusion) is DirichletFusion and fusion._kernel is None
 
 
+def kernel_params(
+    fusion: Any,
+) -> tuple[int, tuple[str, str], tuple[np.float32, np.float32, np.float32], bool]:
+    """The kernel's strategy code, the names of its ``(state, weight)`` arrays, its float32
+    parameters ``(f0, f1, f2)`` and the clamp flag for a supported built-in ``fusion``
+    (see :func:`semreg.maps._kernels.fused_step`)."""
+    kernels = _KERNELS
+    assert kernels is not None
+    f32 = np.float32
+    f0 = f1 = f2 = f32(0.0)
+    has_clamp = False
+    if type(fusion) is MovingAverageFusion:
+        names = ("mean", "weight")
+        if fusion.mode == "momentum":
+            kind = kernels.KIND_MOMENTUM
+            f0, f1 = f32(1.0 - fusion.momentum), f32(fusion.explored_threshold)
+        else:
+            kind = kernels.KIND_COUNT
+    elif type(fusion) is BayesianFusion:
+        kind = kernels.KIND_BAYESIAN
+        names = ("log_posterior", "weight")
+        f0 = f32(fusion.prob_floor)
+        f1 = f32(1.0) if fusion.temperature == 1.0 else f32(1.0 / fusion.temperature)
+        if fusion.max_log_ratio is not None:
+            has_clamp, f2 = True, f32(-fusion.max_log_ratio)
+    else:
+        kind = kernels.KIND_DIRICHLET
+        names = ("counts", "evidence")
+        f0 = f32(fusion.evidence_weight)
+    return int(kind), names, (f0, f1, f2), has_clamp
+
+
 class FusedStepper:
     """Runs the fused kernels; owns the padded product buffer (reused across steps)."""
 
@@ -146,26 +178,8 @@ class FusedStepper:
             occ_mode, occ_state = kernels.OCC_MOVING_AVERAGE, pools["occupancy/occupancy"]
         else:
             occ_mode, occ_state = kernels.OCC_LOG_ODDS, pools["occupancy/log_odds"]
-        f0 = f1 = f2 = f32(0.0)
-        has_clamp = False
-        if type(fusion) is MovingAverageFusion:
-            state, weight = pools["fusion/mean"], pools["fusion/weight"]
-            if fusion.mode == "momentum":
-                kind = kernels.KIND_MOMENTUM
-                f0, f1 = f32(1.0 - fusion.momentum), f32(fusion.explored_threshold)
-            else:
-                kind = kernels.KIND_COUNT
-        elif type(fusion) is BayesianFusion:
-            kind = kernels.KIND_BAYESIAN
-            state, weight = pools["fusion/log_posterior"], pools["fusion/weight"]
-            f0 = f32(fusion.prob_floor)
-            f1 = f32(1.0) if fusion.temperature == 1.0 else f32(1.0 / fusion.temperature)
-            if fusion.max_log_ratio is not None:
-                has_clamp, f2 = True, f32(-fusion.max_log_ratio)
-        else:
-            kind = kernels.KIND_DIRICHLET
-            state, weight = pools["fusion/counts"], pools["fusion/evidence"]
-            f0 = f32(fusion.evidence_weight)
+        kind, names, (f0, f1, f2), has_clamp = kernel_params(fusion)
+        state, weight = pools[f"fusion/{names[0]}"], pools[f"fusion/{names[1]}"]
         win = geometry.window
         k = geometry.scale
         kernels.fused_step(
@@ -231,4 +245,4 @@ def warm_up(num_classes: int = 14, ego_size: int = 9) -> float:
     return time.perf_counter() - t0
 
 
-__all__ = ["Backend", "FusedStepper", "numba_available", "supports", "warm_up"]
+__all__ = ["Backend", "FusedStepper", "kernel_params", "numba_available", "supports", "warm_up"]

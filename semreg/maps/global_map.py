@@ -53,6 +53,8 @@ log = logging.getLogger(__name__)
 #: A pose (or map centre) farther than this from the map's anchor, in x or y, is refused
 #: (metres): no indoor run gets there, and a pose that does is a bug upstream, not a place.
 MAX_EXTENT_M = 10_000.0
+#: The anchor itself may be anywhere on Earth-sized coordinates (e.g. UTM), up to this.
+MAX_CENTER_M = 1.0e7
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,8 @@ class GlobalRegionMap(MapReadout):
         num_classes: C, the number of region channels.
         fusion: ``"moving_average" | "bayesian" | "dirichlet"``, a :class:`Fusion`, or a
             :class:`FusionStrategy` instance (the map takes its parameters and resets it).
-        center: world ``(x, y)`` metres of the lattice anchor (the view frame's centre).
+        center: world ``(x, y)`` metres of the lattice anchor (the view frame's centre);
+            poses within :data:`MAX_EXTENT_M` of it are accepted.
         occupancy: ``"moving_average"`` (OccupancyAnticipation, β = ``momentum``) or
             ``"log_odds"``.
         keep_keyframes: store every integrated ego map (explored cells, float16) for
@@ -144,8 +147,9 @@ class GlobalRegionMap(MapReadout):
             raise MapError(f"center must be (x, y) metres, got {center!r}") from exc
         if not (math.isfinite(cx) and math.isfinite(cy)):
             raise MapError(f"center must be finite, got {center!r}")
-        if max(abs(cx), abs(cy)) > MAX_EXTENT_M:
-            raise MapError(f"center {center!r} is beyond the {MAX_EXTENT_M:g} m sanity bound")
+        if max(abs(cx), abs(cy)) > MAX_CENTER_M:
+            # float64 still resolves the 5 cm lattice to 1e-9 cells out there
+            raise MapError(f"center {center!r} is beyond {MAX_CENTER_M:g} m")
         self.center = (cx, cy)
         self._size = None if size is None else int(size)
         if self._size is None:
@@ -212,6 +216,11 @@ class GlobalRegionMap(MapReadout):
         else the bounding box of the allocated tiles (the tile at the anchor when empty)."""
         if self._size is not None:
             return Window(0, self._size, 0, self._size)
+        return self.content_extent()
+
+    def content_extent(self) -> Window:
+        """Lattice bounding box of the allocated tiles (past a view frame too); the tile at
+        the anchor when nothing was integrated."""
         ext = self._tiles.extent()
         return Window(0, self.tile_size, 0, self.tile_size) if ext is None else ext
 

@@ -209,8 +209,8 @@ def _prefixed(files: dict[str, NDArray[Any]], prefix: str) -> dict[str, NDArray[
 # ------------------------------------------------------------------------------ ROS PGM/YAML
 def explored_window(gmap: GlobalRegionMap, margin: int = 5) -> Window:
     """Bounding box (lattice cells) of the explored cells grown by ``margin``, within the
-    map's :meth:`~GlobalRegionMap.extent` (the whole extent if nothing is explored)."""
-    ext = gmap.extent()
+    map's allocated tiles (all of them if nothing is explored)."""
+    ext = gmap.content_extent()
     mask = gmap.explored(ext) > 0.0
     rows = np.flatnonzero(mask.any(axis=1))
     cols = np.flatnonzero(mask.any(axis=0))

@@ -145,17 +145,20 @@ class EgoMapperConfig(_Section):
 
 
 class MapConfig(_Section):
-    """Global map: ``size`` x ``size`` cells of ``resolution`` m centred on ``center``."""
+    """Global map of ``resolution`` m cells that grows with the path (sparse tiles; no size
+    needed). ``size`` (optional) gives it a ``size x size`` view frame centred on ``center``
+    (reads with no window cover it; the map still grows past it). ``center`` None anchors
+    the lattice at the initial pose (rounded to the lattice)."""
 
-    size: int = Field(default=2001, gt=2)
+    size: int | None = Field(default=None, gt=2)
     resolution: float = Field(default=MAP_RESOLUTION, gt=0.0)
     num_classes: int = Field(default=NUM_CLASSES, gt=1)
     fusion: FusionKind = FusionKind.DIRICHLET
     #: Keyword arguments of the fusion strategy (semreg.maps), e.g. ``{"temperature": 2.0}``.
     fusion_params: dict[str, float | int | str | None] = Field(default_factory=dict)
-    center: tuple[float, float] = (0.0, 0.0)
-    #: Keep egocentric maps (float16) as keyframes so a pose correction can re-fuse the map;
-    #: None = only in the ``pose_graph`` localisation mode.
+    center: tuple[float, float] | None = None
+    #: Keep egocentric maps (explored cells, float16) as keyframes so a pose correction can
+    #: re-fuse the map; None = only in the ``pose_graph`` localisation mode.
     keep_keyframes: bool | None = None
 
     @field_validator("fusion", mode="before")

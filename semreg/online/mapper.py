@@ -201,14 +201,14 @@ class OnlineRegionMapper:
         initial_pose: ArrayLike | None = None,
     ) -> OnlineRegionMapper:
         """Build every component from ``config``; ``classifier`` (any object with
-        ``predict_proba``) replaces the configured checkpoint; ``initial_pose`` (3,) anchors
-        the map frame (default the origin)."""
+        ``predict_proba``) replaces the configured checkpoint; ``initial_pose`` (3,) is the
+        first pose (default the origin); the map grows from there, in any direction."""
         clf = classifier if classifier is not None else load_classifier(config)
         return cls(
             config=config,
             classifier=clf,
             ego_mapper=build_ego_mapper(config),
-            global_map=build_global_map(config),
+            global_map=build_global_map(config, initial_pose),
             localizer_factory=localizer_factory(config),
             initial_pose=initial_pose,
         )
@@ -228,7 +228,7 @@ class OnlineRegionMapper:
         """The shipped pipeline: classifier checkpoint ``name`` (``"embedded"`` or a path),
         ``fusion`` and ``localization`` by name; ``image_size`` (H, W) of the stream (default
         the camera config's 224 x 224); other config sections by keyword, e.g.
-        ``map={"size": 801}``."""
+        ``map={"fusion_params": {"alpha0": 0.05}}``."""
         data: dict[str, Any] = {k: dict(v) for k, v in sections.items()}
         data.setdefault("classifier", {})["checkpoint"] = name
         data.setdefault("map", {})["fusion"] = fusion
@@ -246,7 +246,8 @@ class OnlineRegionMapper:
 
     @property
     def frame(self) -> GridFrame:
-        """The global map's GridFrame (world ↔ cell)."""
+        """The global map's GridFrame (world ↔ cell): the bounding box of what it holds so
+        far (it grows as the map does) unless the config gives the map a size."""
         return self.global_map.frame
 
     @property
@@ -394,13 +395,18 @@ class OnlineRegionMapper:
             self.trajectories.ground_truth.append(o.pose.copy())
 
     # -------------------------------------------------------------------------------- queries
-    def region_map(self, crop: bool = True, margin: int = 10) -> RegionMap:
+    def region_map(
+        self, crop: bool = True, margin: int = 10, frame: GridFrame | None = None
+    ) -> RegionMap:
         """Snapshot of the global map: probabilities (C, H, W), argmax, uncertainty, explored.
 
-        ``crop`` restricts it to the bounding box of explored cells plus ``margin`` cells (the
-        full G x G map otherwise); the returned ``frame`` locates the arrays in the world.
+        ``frame`` (e.g. a house's ground-truth frame, on the map's lattice) gives the arrays
+        on exactly that grid; otherwise ``crop`` restricts them to the bounding box of
+        explored cells plus ``margin`` cells (the map's extent otherwise: its view frame
+        when it has a size, else the bounding box of its tiles). The returned
+        ``frame`` locates the arrays in the world.
         """
-        return region_map_of(self.global_map, crop=crop, margin=margin)
+        return region_map_of(self.global_map, crop=crop, margin=margin, frame=frame)
 
     # -------------------------------------------------------------------------------- save/load
     def save(self, path: str | Path) -> Path:
@@ -494,28 +500,26 @@ def build_ego_mapper(config: OnlineConfig) -> EgoMapper:
     raise PipelineError(f"no ego mapper for kind {kind!r}")  # pragma: no cover
 
 
-def region_map_of(global_map: Any, crop: bool = True, margin: int = 10) -> RegionMap:
+def region_map_of(
+    global_map: Any, crop: bool = True, margin: int = 10, frame: GridFrame | None = None
+) -> RegionMap:
     """:class:`RegionMap` snapshot of a ``semreg.maps.GlobalRegionMap`` (see
     :meth:`OnlineRegionMapper.region_map`); uncertainty is the entropy divided by log C."""
     from semreg.maps.registration import Window
 
-    frame: GridFrame = global_map.frame
-    window = None
-    out_frame = frame
-    if crop:
-        explored_full = global_map.explored_mask()
+    if frame is not None:
+        window = global_map.window_of(frame)
+    elif not crop:
+        window = global_map.extent()
+    else:
+        window = global_map.content_extent()
+        explored_full = global_map.explored_mask(window)
         rr, cc = np.nonzero(explored_full)
         if rr.size:
-            r0, r1 = max(int(rr.min()) - margin, 0), min(int(rr.max()) + margin + 1, frame.rows)
-            c0, c1 = max(int(cc.min()) - margin, 0), min(int(cc.max()) + margin + 1, frame.cols)
-            window = Window(r0, r1, c0, c1)
-            out_frame = GridFrame(
-                r1 - r0,
-                c1 - c0,
-                frame.resolution,
-                frame.x0 + c0 * frame.resolution,
-                frame.y0 - r0 * frame.resolution,
-            )
+            h, w = window.shape
+            r0, r1 = max(int(rr.min()) - margin, 0), min(int(rr.max()) + margin + 1, h)
+            c0, c1 = max(int(cc.min()) - margin, 0), min(int(cc.max()) + margin + 1, w)
+            window = Window(window.r0 + r0, window.r0 + r1, window.c0 + c0, window.c0 + c1)
     c = int(global_map.num_classes)
     return RegionMap(
         probabilities=global_map.probabilities(window),
@@ -523,7 +527,7 @@ def region_map_of(global_map: Any, crop: bool = True, margin: int = 10) -> Regio
         uncertainty=(global_map.uncertainty(window) / np.float32(math.log(c))).astype(np.float32),
         explored=global_map.explored_mask(window),
         occupancy=np.asarray(global_map.occupancy(window), dtype=np.float32),
-        frame=out_frame,
+        frame=frame if frame is not None else global_map.frame_of(window),
         labels=tuple(global_map.labels),
     )
 
@@ -535,17 +539,27 @@ def load_classifier(config: OnlineConfig) -> RegionClassifierLike:
     return RegionClassifier.from_pretrained(config.classifier.checkpoint)
 
 
-def build_global_map(config: OnlineConfig) -> Any:
-    """A fresh ``semreg.maps.GlobalRegionMap`` from ``config.map``."""
+def build_global_map(config: OnlineConfig, initial_pose: ArrayLike | None = None) -> Any:
+    """A fresh ``semreg.maps.GlobalRegionMap`` from ``config.map``.
+
+    Without a configured ``center`` the map's lattice is anchored at ``initial_pose`` (3,)
+    rounded to a multiple of the resolution (the origin by default), so that any start works
+    and ground truth on the same 5 cm lattice shares its cells.
+    """
     from semreg.maps import GlobalRegionMap
 
     m = config.map
+    center = m.center
+    if center is None:
+        start = np.zeros(3) if initial_pose is None else as_pose(initial_pose, "initial_pose")
+        res = float(m.resolution)
+        center = (round(float(start[0]) / res) * res, round(float(start[1]) / res) * res)
     return GlobalRegionMap(
         size=m.size,
         resolution=m.resolution,
         num_classes=m.num_classes,
         fusion=m.fusion.value,
-        center=m.center,
+        center=center,
         keep_keyframes=keeps_keyframes(config),
         fusion_params=dict(m.fusion_params),
     )

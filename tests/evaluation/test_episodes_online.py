@@ -114,8 +114,8 @@ def test_metrics_recomputed_from_saved_map_and_reload_bit_exact(tmp_path: Path) 
     assert paths["result"].is_file() and paths["map"].is_file()
     loaded = OnlineRegionMapper.load(paths["map"], classifier=MeanColourClassifier())
     assert loaded.config == res.spec.online
-    rmap = loaded.region_map(crop=False)
     assert res.region_map is not None
+    rmap = loaded.region_map(frame=res.region_map.frame)
     for name in ("probabilities", "argmax", "uncertainty", "explored"):
         assert np.array_equal(getattr(rmap, name), getattr(res.region_map, name)), name
     assert evaluate_region_map(rmap, res.house) == res.metrics

@@ -26,7 +26,7 @@ def stream48() -> list[dict[str, Any]]:
 def _mapper(mode: str = "ground_truth", fusion: str = "moving_average", **kw: Any) -> Any:
     cfg = OnlineConfig.build(
         camera={"width": 48, "height": 48},
-        map={"size": 401, "fusion": fusion, **kw.pop("map", {})},
+        map={"fusion": fusion, **kw.pop("map", {})},
         localization={"mode": mode},
         **kw,
     )
@@ -282,7 +282,7 @@ def test_pose_correction_refuses_keyframes_at_corrected_poses(
         cfg,
         TinyClassifier(),
         build_ego_mapper(cfg),
-        build_global_map(cfg),
+        build_global_map(cfg, truth[0]),
         localizer_factory=lambda pose: CorrectingLocalizer(truth, correct_at=20),
         initial_pose=truth[0],
     )
@@ -297,19 +297,22 @@ def test_pose_correction_refuses_keyframes_at_corrected_poses(
     # The recorded mapping trajectory is the corrected one (the truth here) ...
     np.testing.assert_allclose(m.trajectories.as_arrays()["estimate"], truth, atol=1e-12)
     # ... and the map equals one built step by step at those poses.
-    ref = build_global_map(cfg)
+    ref = build_global_map(cfg, truth[0])
     for k, (ego, pose) in enumerate(zip(egos, truth, strict=True)):
         ref.integrate(ego, pose, keyframe_id=k)
     a, b = m.global_map.state_arrays(), ref.state_arrays()
     for key in a:
         np.testing.assert_allclose(a[key], b[key], atol=1e-5, err_msg=key)
     # Without the correction the drifted map differs (the test can fail).
-    drifted = build_global_map(cfg)
+    drifted = build_global_map(cfg, truth[0])
     for k, ego in enumerate(egos):
         drift = 0.0 if k >= 20 else 0.02 * k
         drifted.integrate(ego, truth[k] + np.array([drift, -drift, 0.0]), keyframe_id=k)
-    key = next(iter(a))
-    assert not np.allclose(a[key], drifted.state_arrays()[key], atol=1e-5)
+    window = m.global_map.extent()
+    key = "fusion/counts"
+    assert not np.allclose(
+        m.global_map.state_over(window)[key], drifted.state_over(window)[key], atol=1e-5
+    )
 
 
 def test_habitat_like_stream_without_odometry_uses_commanded_actions(
