@@ -15,6 +15,7 @@ an error). Kernels compile on first use and are cached on disk (``cache=True``).
 from __future__ import annotations
 
 import enum
+from dataclasses import dataclass
 import logging
 from types import ModuleType
 from typing import Any
@@ -39,6 +40,10 @@ try:
     _KERNELS = _kernel_module
 except Exception as exc:  # any import failure (numba missing or broken): use numpy
     _IMPORT_ERROR = f"{type(exc).__name__}: {exc}"
+
+
+#: Slot-table entry of an unallocated tile (the kernel flags it when it would write to it).
+MISSING = -2
 
 
 def numba_available() -> bool:
@@ -156,32 +161,29 @@ class FusedStepper:
         geometry: WarpGeometry,
         pools: dict[str, NDArray[Any]],
         lut: NDArray[np.int64],
+        flags: NDArray[np.uint8],
         origin: tuple[int, int],
         shift: int,
-        occupancy: OccupancyLayer,
-        fusion: Any,
+        params: KernelArgs,
     ) -> None:
         """Fuse the ego map last given to :meth:`load` (validated) at ``geometry`` into tiled
         state in place.
 
         ``pools`` are the tile pools by name (``"fusion/<name>"`` ``(S, ..., T, T)``,
-        ``"occupancy/<name>"`` ``(S, T, T)``), ``lut (n_i, n_j)`` the slot of each tile over
-        the window (-1: leave it), ``origin`` the lattice cell ``(row, col)`` of the first
-        tile's corner, ``T = 2 ** shift``. ``occupancy`` and ``fusion`` give the parameters.
+        ``"occupancy/<name>"`` ``(S, T, T)``); ``lut (n_i, n_j)`` the slot of each tile over
+        the window (-1: leave it; :data:`MISSING`: unallocated, and ``flags (n_i, n_j)``
+        uint8 is set where the step would write); ``origin`` the lattice cell
+        ``(row, col)`` of the first tile's corner; ``T = 2 ** shift``; ``params`` from
+        :func:`kernel_args`.
         """
         kernels = _KERNELS
         assert kernels is not None
         x = self._buffer
         assert x is not None
-        f32 = np.float32
-        if occupancy.mode is OccupancyMode.MOVING_AVERAGE:
-            occ_mode, occ_state = kernels.OCC_MOVING_AVERAGE, pools["occupancy/occupancy"]
-        else:
-            occ_mode, occ_state = kernels.OCC_LOG_ODDS, pools["occupancy/log_odds"]
-        kind, names, (f0, f1, f2), has_clamp = kernel_params(fusion)
-        state, weight = pools[f"fusion/{names[0]}"], pools[f"fusion/{names[1]}"]
         win = geometry.window
         k = geometry.scale
+        occ_mode, occ_name, occ_f = params.occupancy
+        kind, (state_name, weight_name), fusion_f, has_clamp = params.fusion
         kernels.fused_step(
             x,
             geometry.ego_size,
@@ -194,24 +196,52 @@ class FusedStepper:
             geometry.cpx,
             geometry.rpy,
             lut,
-            int(origin[0]),
-            int(origin[1]),
-            int(shift),
+            flags,
+            origin[0],
+            origin[1],
+            shift,
             occ_mode,
-            occ_state,
+            pools[occ_name],
             pools["occupancy/explored"],
-            f32(1.0 - occupancy.momentum),
-            f32(occupancy.explored_threshold),
-            f32(occupancy.eps),
-            f32(occupancy.clamp),
+            *occ_f,
             kind,
-            state,
-            weight,
-            f0,
-            f1,
-            f2,
+            pools[state_name],
+            pools[weight_name],
+            *fusion_f,
             has_clamp,
         )
+
+
+@dataclass(frozen=True)
+class KernelArgs:
+    """The kernel's constant arguments for one occupancy layer + fusion pair:
+    ``occupancy = (mode, pool name, (gain, threshold, eps, clamp))`` and ``fusion = (kind,
+    (state pool, weight pool), (f0, f1, f2), has_clamp)`` (float32 parameters)."""
+
+    occupancy: tuple[int, str, tuple[np.float32, np.float32, np.float32, np.float32]]
+    fusion: tuple[int, tuple[str, str], tuple[np.float32, np.float32, np.float32], bool]
+
+
+def kernel_args(occupancy: OccupancyLayer, fusion: Any) -> KernelArgs:
+    """:class:`KernelArgs` of a supported pair (computed once per map, not per step)."""
+    kernels = _KERNELS
+    assert kernels is not None
+    f32 = np.float32
+    if occupancy.mode is OccupancyMode.MOVING_AVERAGE:
+        occ_mode, occ_name = kernels.OCC_MOVING_AVERAGE, "occupancy/occupancy"
+    else:
+        occ_mode, occ_name = kernels.OCC_LOG_ODDS, "occupancy/log_odds"
+    occ_f = (
+        f32(1.0 - occupancy.momentum),
+        f32(occupancy.explored_threshold),
+        f32(occupancy.eps),
+        f32(occupancy.clamp),
+    )
+    kind, names, fusion_f, has_clamp = kernel_params(fusion)
+    return KernelArgs(
+        (int(occ_mode), occ_name, occ_f),
+        (kind, (f"fusion/{names[0]}", f"fusion/{names[1]}"), fusion_f, has_clamp),
+    )
 
 
 def warm_up(num_classes: int = 14, ego_size: int = 9) -> float:
@@ -245,4 +275,14 @@ def warm_up(num_classes: int = 14, ego_size: int = 9) -> float:
     return time.perf_counter() - t0
 
 
-__all__ = ["Backend", "FusedStepper", "kernel_params", "numba_available", "supports", "warm_up"]
+__all__ = [
+    "MISSING",
+    "Backend",
+    "FusedStepper",
+    "KernelArgs",
+    "kernel_args",
+    "kernel_params",
+    "numba_available",
+    "supports",
+    "warm_up",
+]

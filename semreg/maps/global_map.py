@@ -31,7 +31,7 @@ from semreg.errors import MapError
 from semreg.geometry import EGO_MAP_SIZE, MAP_RESOLUTION, GridFrame
 from semreg.labels import LABELS
 from semreg.maps.base import F32, PROB_SUM_TOL, BaseFusion, Fusion, FusionStrategy, check_float
-from semreg.maps.fused import Backend, FusedStepper, supports
+from semreg.maps.fused import MISSING, Backend, FusedStepper, KernelArgs, kernel_args, supports
 from semreg.maps.keyframes import Keyframe, KeyframeStore, compress, quantize
 from semreg.maps.occupancy import OccupancyLayer, OccupancyMode
 from semreg.maps.readout import MapReadout
@@ -176,6 +176,7 @@ class GlobalRegionMap(MapReadout):
         self._shift = self.tile_size.bit_length() - 1
         self._max_cells = math.ceil(MAX_EXTENT_M / res) + 2 * self.ego_size + self.fusion.margin
         self._stepper = FusedStepper()
+        self._kernel_args: KernelArgs | None = None
         self._scratch_fusion = self.fusion.spawn()
         self._scratch_occupancy = self.occupancy_layer.spawn()
         self._tiles = TileStore(self._blank_tile(), self.tile_size)
@@ -312,7 +313,6 @@ class GlobalRegionMap(MapReadout):
             stored = quantize(ego)
             frame = compress(kid, stored, p)
             ego = stored.astype(np.float32)
-        self._tiles.allocate(self._tiles.keys_over(geometry.window))
         self._fuse(self._tiles, p, geometry, ego, loaded=preloaded)
         if frame is not None:
             self.keyframes.add(frame)
@@ -329,27 +329,47 @@ class GlobalRegionMap(MapReadout):
         loaded: bool = False,
         only: set[tuple[int, int]] | None = None,
     ) -> None:
-        """Fuse a validated ego map at ``pose`` into the allocated tiles of ``tiles`` under
-        the window (those in ``only`` when given; other cells are left unchanged)."""
+        """Fuse a validated ego map at ``pose`` into ``tiles`` under the window (only into
+        the tiles in ``only`` when given; other cells are left unchanged). A tile is
+        allocated when some cell of it gets a visibility weight > 0 (a tile with none would
+        stay bit for bit fresh under every built-in strategy), so the tiles follow what was
+        seen rather than the window's bounding box."""
         window = geometry.window
+        t = self.tile_size
+        origin = ((window.r0 // t) * t, (window.c0 // t) * t)
         if self.backend is Backend.NUMBA and supports(self.fusion, self.occupancy_layer):
             if not loaded:
                 self._stepper.load(ego, 0.0)
-            lut = tiles.lut(window, only)
-            t = self.tile_size
-            origin = ((window.r0 // t) * t, (window.c0 // t) * t)
-            self._stepper.run(
-                geometry, tiles.pools, lut, origin, self._shift, self.occupancy_layer, self.fusion
-            )
+            lut = tiles.lut(window, only, MISSING)
+            flags = np.zeros(lut.shape, dtype=np.uint8)
+            if self._kernel_args is None:
+                self._kernel_args = kernel_args(self.occupancy_layer, self.fusion)
+            args = (self._shift, self._kernel_args)
+            self._stepper.run(geometry, tiles.pools, lut, flags, origin, *args)
+            if flags.any():
+                # New tiles: allocate them and run the step on them alone.
+                new = {
+                    (origin[0] // t + int(a), origin[1] // t + int(b))
+                    for a, b in np.argwhere(flags)
+                }
+                tiles.allocate(sorted(new))
+                lut = tiles.lut(window, new)
+                self._stepper.run(geometry, tiles.pools, lut, flags, origin, *args)
             return
         # The numpy reference path: the strategies' own update on a dense copy of the window.
         warp = compute_warp(
             pose, self.lattice, self.ego_size, self.resolution, self.fusion.margin, False
         )
+        evidence = warp.apply(ego)
+        fusion, occupancy = self._scratch_fusion, self._scratch_occupancy
+        if getattr(fusion, "zero_weight_noop", False) and fusion.margin == 0:
+            tiles.allocate(tiles.keys_written(window, evidence.weight, only))
+        else:  # the update may reach cells of weight 0: every tile under the window
+            keys = tiles.keys_over(window)
+            tiles.allocate([k for k in keys if only is None or k in only])
         arrays = tiles.gather(window)
         h, w = window.shape
         fusion, occupancy = self._bind(arrays, (h, w))
-        evidence = warp.apply(ego)
         local = Window(0, h, 0, w)
         occupancy.integrate(local, evidence)
         target = local
@@ -406,24 +426,22 @@ class GlobalRegionMap(MapReadout):
             if not np.array_equal(f.pose, new_poses[f.id]):
                 dirty |= keys_of[f.id]
                 dirty |= set(self._tiles.keys_over(self._geometry(f.pose).window))
-        wanted: set[tuple[int, int]] = set().union(*keys_of.values()) if frames else set()
-        # The new tiles are built beside the old ones and swapped in at the end.
+        # The new tiles are built beside the old ones and swapped in at the end. A tile no
+        # moved pose touches, then or now, got its state from unmoved keyframes only.
         tiles = self._tiles.clone_empty()
-        keep = sorted(k for k in wanted if k not in dirty and k in self._tiles.slots)
+        keep = sorted(k for k in self._tiles.slots if k not in dirty)
         tiles.allocate(keep)
-        for key in keep:
-            src, dst = self._tiles.slots[key], tiles.slots[key]
-            for name, pool in tiles.pools.items():
-                pool[dst] = self._tiles.pools[name][src]
-        redo = dirty & wanted
-        tiles.allocate(sorted(redo))
+        src = np.array([self._tiles.slots[k] for k in keep], dtype=np.int64)
+        dst = np.array([tiles.slots[k] for k in keep], dtype=np.int64)
+        for name, pool in tiles.pools.items():
+            pool[dst] = self._tiles.pools[name][src]
         for f in frames:
-            if redo & keys_of[f.id]:
+            if dirty & keys_of[f.id]:
                 ego = f.ego_map.astype(np.float32)
-                self._fuse(tiles, new_poses[f.id], geometries[f.id], ego, only=redo)
+                self._fuse(tiles, new_poses[f.id], geometries[f.id], ego, only=dirty)
         self._tiles = tiles
         self.keyframes.set_poses(new_poses)
-        log.debug("rebuilt %d of %d tiles from %d keyframes", len(redo), len(wanted), len(ids))
+        log.debug("rebuilt %d tiles from %d keyframes", len(dirty), len(ids))
 
     # ------------------------------------------------------------------------------ I/O
     def state_arrays(self) -> dict[str, NDArray[Any]]:

@@ -101,9 +101,11 @@ class TileStore:
             for j in tile_range(window.c0, window.c1, t)
         ]
 
-    def lut(self, window: Window, only: set[tuple[int, int]] | None = None) -> NDArray[np.int64]:
-        """``(n_i, n_j)`` slot of every tile over ``window``; -1 for unallocated tiles and,
-        when ``only`` is given, for tiles not in it (the kernel skips them)."""
+    def lut(
+        self, window: Window, only: set[tuple[int, int]] | None = None, missing: int = -1
+    ) -> NDArray[np.int64]:
+        """``(n_i, n_j)`` slot of every tile over ``window``; ``missing`` for unallocated
+        tiles, and -1 (skip) for tiles not in ``only`` when it is given."""
         t = self.tile_size
         rows = tile_range(window.r0, window.r1, t)
         cols = tile_range(window.c0, window.c1, t)
@@ -112,7 +114,21 @@ class TileStore:
             for b, j in enumerate(cols):
                 if only is not None and (i, j) not in only:
                     continue
-                out[a, b] = self.slots.get((i, j), -1)
+                out[a, b] = self.slots.get((i, j), missing)
+        return out
+
+    def keys_written(
+        self, window: Window, weight: NDArray[np.float32], only: set[tuple[int, int]] | None
+    ) -> list[tuple[int, int]]:
+        """Tiles over ``window`` (in ``only`` when given) holding a cell with ``weight > 0``
+        (``weight`` window-shaped)."""
+        t = self.tile_size
+        out = []
+        for slot, (rs, cs), _ in self.pieces(window):
+            del slot
+            key = ((window.r0 + rs.start) // t, (window.c0 + cs.start) // t)
+            if (only is None or key in only) and bool((weight[rs, cs] > 0.0).any()):
+                out.append(key)
         return out
 
     # ---------------------------------------------------------------------- block access

@@ -61,7 +61,6 @@ def test_a_run_whose_drift_leaves_the_first_tiles_extent_finishes(
     sized, _ = _run(stream, stream[0]["pose"], bias=1.0, size=201)
     assert sized.num_steps == len(stream)
     sized_map = sized.region_map()  # the crop reaches past its view frame
-    assert sized_map.frame.shape == rmap.frame.shape
     assert (
         abs(int(sized_map.explored.sum()) - int(rmap.explored.sum())) < 0.01 * rmap.explored.sum()
     )
