@@ -187,7 +187,8 @@ def fused_step(  # pragma: no cover (compiled)
     caller can allocate it and run the kernel again on that tile only. ``occ_state`` is
     occupancy (moving average) or log-odds, ``explored`` the explored plane, both
     ``(S, T, T)``; ``state (S, C, T, T)`` / ``weight (S, T, T)`` are the strategy's pools.
-    The arithmetic per cell does not depend on the tiling (lattice coordinates throughout). Strategy parameters ``f0, f1, f2`` (float32):
+    The arithmetic per cell does not depend on the tiling (lattice coordinates throughout).
+    Strategy parameters ``f0, f1, f2`` (float32):
 
     * momentum: ``f0 = 1 - β``, ``f1`` = explored threshold;
     * count: unused;
