@@ -15,8 +15,8 @@ an error). Kernels compile on first use and are cached on disk (``cache=True``).
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
 import logging
+from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
