@@ -8,7 +8,8 @@
 * **Long drive**: a synthetic 1 km drive (0.25 m steps, gentle random turns, 90° cone ego
   maps, moving average): map state every 100 m, MiB per 100 m, beside the dense state of
   the path's bounding box.
-* **Re-fusion**: ``--keyframes`` keyframes along a walk in a 12 m room, then a correction:
+* **Re-fusion**: ``--keyframes`` keyframes along a walk on a 24 m x 14 m floor, then a
+  correction:
   every pose moved (a rotation about the start, the worst case) and only the last fifth
   moved (a loop closure near the end); CPU seconds of :meth:`GlobalRegionMap.rebuild` on one
   core (numba backend when available).
@@ -121,7 +122,7 @@ def refusion(n: int, seed: int) -> dict[str, float]:
         x, y, t = (float(v) for v in poses[-1])
         t = math.remainder(t + rng.choice([0.0, 0.1745, -0.1745], p=[0.6, 0.2, 0.2]), 2 * math.pi)
         nx, ny = x + 0.25 * math.cos(t), y + 0.25 * math.sin(t)
-        if abs(nx) > 6 or abs(ny) > 6:  # turn back at the room's walls
+        if abs(nx) > 12 or abs(ny) > 7:  # turn back at the walls of a 24 m x 14 m floor
             t, nx, ny = math.remainder(t + math.pi, 2 * math.pi), x, y
         poses.append(np.array([nx, ny, t]))
     egos = [cone_ego(rng, True) for _ in poses]

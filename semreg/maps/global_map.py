@@ -428,7 +428,8 @@ class GlobalRegionMap(MapReadout):
                 dirty |= set(self._tiles.keys_over(self._geometry(f.pose).window))
         # The new tiles are built beside the old ones and swapped in at the end. A tile no
         # moved pose touches, then or now, got its state from unmoved keyframes only.
-        tiles = self._tiles.clone_empty()
+        # Room for as many tiles as now (a rebuild moves tiles, it rarely adds many).
+        tiles = self._tiles.clone_empty(len(self._tiles) + 1 + len(dirty))
         keep = sorted(k for k in self._tiles.slots if k not in dirty)
         tiles.allocate(keep)
         src = np.array([self._tiles.slots[k] for k in keep], dtype=np.int64)
@@ -437,7 +438,7 @@ class GlobalRegionMap(MapReadout):
             pool[dst] = self._tiles.pools[name][src]
         for f in frames:
             if dirty & keys_of[f.id]:
-                ego = f.ego_map.astype(np.float32)
+                ego = f.restore(np.float32)
                 self._fuse(tiles, new_poses[f.id], geometries[f.id], ego, only=dirty)
         self._tiles = tiles
         self.keyframes.set_poses(new_poses)

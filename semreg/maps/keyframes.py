@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,12 +49,21 @@ class Keyframe:
     @property
     def ego_map(self) -> NDArray[np.float16]:
         """The ``(2 + C, L, L)`` float16 ego map (zeros in the unexplored cells)."""
+        return self.restore(KEYFRAME_DTYPE)
+
+    def restore(self, dtype: type[np.floating[Any]] = np.float32) -> NDArray[Any]:
+        """The ``(2 + C, L, L)`` ego map in ``dtype`` (float16 → float32 is exact)."""
         k, size, _ = self.shape
-        seen = np.unpackbits(self.mask, count=size * size).astype(bool)
-        rows = self.values if self.index is None else self.values[self.index]
-        flat = np.zeros((size * size, k), dtype=KEYFRAME_DTYPE)
-        flat[seen] = rows
-        return np.ascontiguousarray(flat.T.reshape(k, size, size))
+        seen = np.unpackbits(self.mask, count=size * size).view(bool)
+        # One gather from a table whose row 0 is zeros: cell -> row + 1, unexplored -> 0.
+        table = np.zeros((k, self.values.shape[0] + 1), dtype=dtype)
+        table[:, 1:] = self.values.T
+        rows = np.zeros(size * size, dtype=np.intp)
+        if self.index is None:
+            rows[seen] = np.arange(1, self.values.shape[0] + 1)
+        else:
+            rows[seen] = self.index.astype(np.intp) + 1
+        return table.take(rows, axis=1).reshape(k, size, size)
 
     @property
     def nbytes(self) -> int:

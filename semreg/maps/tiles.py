@@ -46,9 +46,12 @@ class TileStore:
             "fusion/weight": (T, T), "occupancy/explored": (T, T), ...}``; the last two axes
             are ``(T, T)``.
         tile_size: ``T``.
+        capacity: slots to reserve up front (the blank tile included).
     """
 
-    def __init__(self, blank: dict[str, NDArray[Any]], tile_size: int = TILE_SIZE) -> None:
+    def __init__(
+        self, blank: dict[str, NDArray[Any]], tile_size: int = TILE_SIZE, capacity: int = 4
+    ) -> None:
         if isinstance(tile_size, bool) or not isinstance(tile_size, int) or tile_size < 4:
             raise MapError(f"tile_size must be an int >= 4, got {tile_size!r}")
         for key, arr in blank.items():
@@ -58,7 +61,7 @@ class TileStore:
         self.blank = {k: np.array(v, copy=True) for k, v in blank.items()}
         self.slots: dict[tuple[int, int], int] = {}
         self.pools: dict[str, NDArray[Any]] = {}
-        self._reserve(4)
+        self._reserve(max(int(capacity), 2))
 
     # ------------------------------------------------------------------------ allocation
     def _reserve(self, capacity: int) -> None:
@@ -263,9 +266,9 @@ class TileStore:
         for name, arr in arrays.items():
             self.pools[name][1 : n + 1] = arr
 
-    def clone_empty(self) -> TileStore:
-        """A store with the same blank tile and no tiles."""
-        return TileStore(self.blank, self.tile_size)
+    def clone_empty(self, capacity: int = 4) -> TileStore:
+        """A store with the same blank tile, no tiles, and room for ``capacity - 1``."""
+        return TileStore(self.blank, self.tile_size, capacity)
 
 
 __all__ = ["BLANK_SLOT", "TILE_SIZE", "TileStore", "tile_range"]
