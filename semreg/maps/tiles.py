@@ -127,8 +127,7 @@ class TileStore:
         (``weight`` window-shaped)."""
         t = self.tile_size
         out = []
-        for slot, (rs, cs), _ in self.pieces(window):
-            del slot
+        for _slot, (rs, cs), _local in self.pieces(window):
             key = ((window.r0 + rs.start) // t, (window.c0 + cs.start) // t)
             if (only is None or key in only) and bool((weight[rs, cs] > 0.0).any()):
                 out.append(key)

@@ -23,7 +23,6 @@ anchors it at the true start pose so that ground truth and map share a frame.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -35,7 +34,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from semreg.errors import ConfigError, PipelineError
 from semreg.geometry import GridFrame, Intrinsics, as_pose, se2_compose
-from semreg.labels import LABELS
 from semreg.online.config import (
     EgoMapperKind,
     LocalizationMode,
@@ -43,6 +41,7 @@ from semreg.online.config import (
 )
 from semreg.online.ego import EgoMapper, ProjectionMapper, SceneLabelMapper
 from semreg.online.observation import Observation, validate_observation
+from semreg.online.snapshot import RegionMap, region_map_of
 
 log = logging.getLogger(__name__)
 
@@ -103,25 +102,6 @@ class StepState:
     refused: bool
     timings: dict[str, float]
     global_map: Any
-
-
-@dataclass
-class RegionMap:
-    """A snapshot of the global region map, optionally cropped.
-
-    ``probabilities`` (C, H, W) float32 linear, summing to one on explored cells; ``argmax``
-    (H, W) int16 label ids, −1 where unexplored; ``uncertainty`` (H, W) float32 (normalised
-    entropy in [0, 1] unless the fusion defines its own); ``explored`` (H, W) bool;
-    ``occupancy`` (H, W) float32; ``frame`` the :class:`GridFrame` of these arrays.
-    """
-
-    probabilities: NDArray[np.float32]
-    argmax: NDArray[np.int16]
-    uncertainty: NDArray[np.float32]
-    explored: NDArray[np.bool_]
-    occupancy: NDArray[np.float32]
-    frame: GridFrame
-    labels: tuple[str, ...] = LABELS
 
 
 @dataclass
@@ -500,38 +480,6 @@ def build_ego_mapper(config: OnlineConfig) -> EgoMapper:
     raise PipelineError(f"no ego mapper for kind {kind!r}")  # pragma: no cover
 
 
-def region_map_of(
-    global_map: Any, crop: bool = True, margin: int = 10, frame: GridFrame | None = None
-) -> RegionMap:
-    """:class:`RegionMap` snapshot of a ``semreg.maps.GlobalRegionMap`` (see
-    :meth:`OnlineRegionMapper.region_map`); uncertainty is the entropy divided by log C."""
-    from semreg.maps.registration import Window
-
-    if frame is not None:
-        window = global_map.window_of(frame)
-    elif not crop:
-        window = global_map.extent()
-    else:
-        window = global_map.content_extent()
-        explored_full = global_map.explored_mask(window)
-        rr, cc = np.nonzero(explored_full)
-        if rr.size:
-            h, w = window.shape
-            r0, r1 = max(int(rr.min()) - margin, 0), min(int(rr.max()) + margin + 1, h)
-            c0, c1 = max(int(cc.min()) - margin, 0), min(int(cc.max()) + margin + 1, w)
-            window = Window(window.r0 + r0, window.r0 + r1, window.c0 + c0, window.c0 + c1)
-    c = int(global_map.num_classes)
-    return RegionMap(
-        probabilities=global_map.probabilities(window),
-        argmax=global_map.argmax(window).astype(np.int16),
-        uncertainty=(global_map.uncertainty(window) / np.float32(math.log(c))).astype(np.float32),
-        explored=global_map.explored_mask(window),
-        occupancy=np.asarray(global_map.occupancy(window), dtype=np.float32),
-        frame=frame if frame is not None else global_map.frame_of(window),
-        labels=tuple(global_map.labels),
-    )
-
-
 def load_classifier(config: OnlineConfig) -> RegionClassifierLike:
     """The region classifier named by ``config.classifier.checkpoint``."""
     from semreg.classify import RegionClassifier
@@ -610,3 +558,23 @@ def map_from_bytes(data: bytes) -> Any:
     from semreg.online.io import call_with_file
 
     return call_with_file(GlobalRegionMap.load, data)
+
+
+__all__ = [
+    "MAPPER_STAGES",
+    "LocalizationEvent",
+    "OnlineRegionMapper",
+    "RegionClassifierLike",
+    "RegionMap",
+    "StepState",
+    "Trajectories",
+    "build_ego_mapper",
+    "build_global_map",
+    "camera_intrinsics",
+    "keeps_keyframes",
+    "load_classifier",
+    "localizer_factory",
+    "map_from_bytes",
+    "map_to_bytes",
+    "region_map_of",
+]
