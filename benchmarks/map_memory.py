@@ -161,7 +161,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--json", default=None, help="also write the results to this file")
     args = parser.parse_args(argv)
     if args.quick:
-        args.steps, args.houses, args.km, args.keyframes = 20, 2, 0.1, 40
+        args.steps, args.houses, args.km, args.keyframes = 10, 1, 0.1, 30
     from semreg.maps.fused import warm_up
 
     warm_up()
