@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from evaluation.baselines import ObjectSightings, object_oracle_map
-from evaluation.episodes import coverage_of, evaluate_region_map, make_house, map_section_for
+from evaluation.episodes import coverage_of, evaluate_region_map, evaluation_frame, make_house
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError
 from semreg.labels import NUM_CLASSES
@@ -149,12 +149,15 @@ def _run_house(
     mapped = [r for r in rows if r != "object_oracle"]
     if "object_oracle" in rows and "projection_soft" not in mapped:
         mapped.append("projection_soft")
-    base = OnlineConfig().updated(map=map_section_for(house.frame, 0.05))
+    base = OnlineConfig()
     maps = {
-        (r, f): build_global_map(base.updated(map={"fusion": f, "keep_keyframes": False}))
+        (r, f): build_global_map(
+            base.updated(map={"fusion": f, "keep_keyframes": False}), initial_pose=obs["pose"]
+        )
         for r in mapped
         for f in fusions
     }
+    frame = evaluation_frame(house.frame, base.map.resolution)
     sightings = ObjectSightings()
     explorer = Explorer(
         ExplorerConfig(max_steps=max(steps + 1, 2)), k, env.config.camera_height, seed=seed
@@ -183,10 +186,10 @@ def _run_house(
     for f in fusions:
         for r in rows:
             if r == "object_oracle":
-                ref = region_map_of(maps[("projection_soft", f)], crop=False)
+                ref = region_map_of(maps[("projection_soft", f)], frame=frame)
                 rmap = object_oracle_map(ref.explored, ref.frame, house.objects, sightings.seen)
             else:
-                rmap = region_map_of(maps[(r, f)], crop=False)
+                rmap = region_map_of(maps[(r, f)], frame=frame)
             m = evaluate_region_map(rmap, house)
             out.append(
                 {

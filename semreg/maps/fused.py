@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import enum
 import logging
+from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
@@ -39,6 +40,10 @@ try:
     _KERNELS = _kernel_module
 except Exception as exc:  # any import failure (numba missing or broken): use numpy
     _IMPORT_ERROR = f"{type(exc).__name__}: {exc}"
+
+
+#: Slot-table entry of an unallocated tile (the kernel flags it when it would write to it).
+MISSING = -2
 
 
 def numba_available() -> bool:
@@ -91,6 +96,38 @@ def supports(fusion: object, occupancy: object) -> bool:
     return type(fusion) is DirichletFusion and fusion._kernel is None
 
 
+def kernel_params(
+    fusion: Any,
+) -> tuple[int, tuple[str, str], tuple[np.float32, np.float32, np.float32], bool]:
+    """The kernel's strategy code, the names of its ``(state, weight)`` arrays, its float32
+    parameters ``(f0, f1, f2)`` and the clamp flag for a supported built-in ``fusion``
+    (see :func:`semreg.maps._kernels.fused_step`)."""
+    kernels = _KERNELS
+    assert kernels is not None
+    f32 = np.float32
+    f0 = f1 = f2 = f32(0.0)
+    has_clamp = False
+    if type(fusion) is MovingAverageFusion:
+        names = ("mean", "weight")
+        if fusion.mode == "momentum":
+            kind = kernels.KIND_MOMENTUM
+            f0, f1 = f32(1.0 - fusion.momentum), f32(fusion.explored_threshold)
+        else:
+            kind = kernels.KIND_COUNT
+    elif type(fusion) is BayesianFusion:
+        kind = kernels.KIND_BAYESIAN
+        names = ("log_posterior", "weight")
+        f0 = f32(fusion.prob_floor)
+        f1 = f32(1.0) if fusion.temperature == 1.0 else f32(1.0 / fusion.temperature)
+        if fusion.max_log_ratio is not None:
+            has_clamp, f2 = True, f32(-fusion.max_log_ratio)
+    else:
+        kind = kernels.KIND_DIRICHLET
+        names = ("counts", "evidence")
+        f0 = f32(fusion.evidence_weight)
+    return int(kind), names, (f0, f1, f2), has_clamp
+
+
 class FusedStepper:
     """Runs the fused kernels; owns the padded product buffer (reused across steps)."""
 
@@ -119,53 +156,34 @@ class FusedStepper:
         # A slightly tighter tolerance keeps the cheap test a superset of the validator's.
         return bool(kernels.prepare_padded(ego, x, scale, np.float32(tol * (1.0 - 1e-3))))
 
-    def step(
+    def run(
         self,
         geometry: WarpGeometry,
-        ego: NDArray[np.float32],
-        occupancy: OccupancyLayer,
-        fusion: Any,
+        pools: dict[str, NDArray[Any]],
+        lut: NDArray[np.int64],
+        flags: NDArray[np.uint8],
+        origin: tuple[int, int],
+        shift: int,
+        params: KernelArgs,
     ) -> None:
-        """Fuse a validated ego map ``(2 + C, L, L)`` float32 placed by ``geometry`` (its
-        window already checked inside the map) into ``occupancy`` and ``fusion`` in place."""
-        self.load(ego, 0.0)
-        self.run(geometry, occupancy, fusion)
+        """Fuse the ego map last given to :meth:`load` (validated) at ``geometry`` into tiled
+        state in place.
 
-    def run(self, geometry: WarpGeometry, occupancy: OccupancyLayer, fusion: Any) -> None:
-        """Fuse the ego map last given to :meth:`load` (validated) at ``geometry``."""
+        ``pools`` are the tile pools by name (``"fusion/<name>"`` ``(S, ..., T, T)``,
+        ``"occupancy/<name>"`` ``(S, T, T)``); ``lut (n_i, n_j)`` the slot of each tile over
+        the window (-1: leave it; :data:`MISSING`: unallocated, and ``flags (n_i, n_j)``
+        uint8 is set where the step would write); ``origin`` the lattice cell
+        ``(row, col)`` of the first tile's corner; ``T = 2 ** shift``; ``params`` from
+        :func:`kernel_args`.
+        """
         kernels = _KERNELS
         assert kernels is not None
         x = self._buffer
         assert x is not None
-        f32 = np.float32
-        occ_arrays = occupancy._arrays
-        if occupancy.mode is OccupancyMode.MOVING_AVERAGE:
-            occ_mode, occ_state = kernels.OCC_MOVING_AVERAGE, occ_arrays["occupancy"]
-        else:
-            occ_mode, occ_state = kernels.OCC_LOG_ODDS, occ_arrays["log_odds"]
-        arrays = fusion._arrays
-        f0 = f1 = f2 = f32(0.0)
-        has_clamp = False
-        if type(fusion) is MovingAverageFusion:
-            state, weight = arrays["mean"], arrays["weight"]
-            if fusion.mode == "momentum":
-                kind = kernels.KIND_MOMENTUM
-                f0, f1 = f32(1.0 - fusion.momentum), f32(fusion.explored_threshold)
-            else:
-                kind = kernels.KIND_COUNT
-        elif type(fusion) is BayesianFusion:
-            kind = kernels.KIND_BAYESIAN
-            state, weight = arrays["log_posterior"], arrays["weight"]
-            f0 = f32(fusion.prob_floor)
-            f1 = f32(1.0) if fusion.temperature == 1.0 else f32(1.0 / fusion.temperature)
-            if fusion.max_log_ratio is not None:
-                has_clamp, f2 = True, f32(-fusion.max_log_ratio)
-        else:
-            kind = kernels.KIND_DIRICHLET
-            state, weight = arrays["counts"], arrays["evidence"]
-            f0 = f32(fusion.evidence_weight)
         win = geometry.window
         k = geometry.scale
+        occ_mode, occ_name, occ_f = params.occupancy
+        kind, (state_name, weight_name), fusion_f, has_clamp = params.fusion
         kernels.fused_step(
             x,
             geometry.ego_size,
@@ -177,21 +195,53 @@ class FusedStepper:
             k * geometry.sin,
             geometry.cpx,
             geometry.rpy,
+            lut,
+            flags,
+            origin[0],
+            origin[1],
+            shift,
             occ_mode,
-            occ_state,
-            occ_arrays["explored"],
-            f32(1.0 - occupancy.momentum),
-            f32(occupancy.explored_threshold),
-            f32(occupancy.eps),
-            f32(occupancy.clamp),
+            pools[occ_name],
+            pools["occupancy/explored"],
+            *occ_f,
             kind,
-            state,
-            weight,
-            f0,
-            f1,
-            f2,
+            pools[state_name],
+            pools[weight_name],
+            *fusion_f,
             has_clamp,
         )
+
+
+@dataclass(frozen=True)
+class KernelArgs:
+    """The kernel's constant arguments for one occupancy layer + fusion pair:
+    ``occupancy = (mode, pool name, (gain, threshold, eps, clamp))`` and ``fusion = (kind,
+    (state pool, weight pool), (f0, f1, f2), has_clamp)`` (float32 parameters)."""
+
+    occupancy: tuple[int, str, tuple[np.float32, np.float32, np.float32, np.float32]]
+    fusion: tuple[int, tuple[str, str], tuple[np.float32, np.float32, np.float32], bool]
+
+
+def kernel_args(occupancy: OccupancyLayer, fusion: Any) -> KernelArgs:
+    """:class:`KernelArgs` of a supported pair (computed once per map, not per step)."""
+    kernels = _KERNELS
+    assert kernels is not None
+    f32 = np.float32
+    if occupancy.mode is OccupancyMode.MOVING_AVERAGE:
+        occ_mode, occ_name = kernels.OCC_MOVING_AVERAGE, "occupancy/occupancy"
+    else:
+        occ_mode, occ_name = kernels.OCC_LOG_ODDS, "occupancy/log_odds"
+    occ_f = (
+        f32(1.0 - occupancy.momentum),
+        f32(occupancy.explored_threshold),
+        f32(occupancy.eps),
+        f32(occupancy.clamp),
+    )
+    kind, names, fusion_f, has_clamp = kernel_params(fusion)
+    return KernelArgs(
+        (int(occ_mode), occ_name, occ_f),
+        (kind, (f"fusion/{names[0]}", f"fusion/{names[1]}"), fusion_f, has_clamp),
+    )
 
 
 def warm_up(num_classes: int = 14, ego_size: int = 9) -> float:
@@ -203,25 +253,36 @@ def warm_up(num_classes: int = 14, ego_size: int = 9) -> float:
         return 0.0
     import time
 
-    from semreg.geometry import GridFrame
-    from semreg.maps.registration import warp_geometry
+    from semreg.maps.global_map import GlobalRegionMap
 
     t0 = time.perf_counter()
-    frame = GridFrame.centered(4 * ego_size + 1, 0.05, (0.0, 0.0))
-    geometry = warp_geometry(np.zeros(3), frame, ego_size, 0.05)
     ego = np.zeros((2 + num_classes, ego_size, ego_size), dtype=np.float32)
-    stepper = FusedStepper()
     for occ_mode in ("moving_average", "log_odds"):
-        for fusion in (
-            MovingAverageFusion(num_classes),
-            BayesianFusion(num_classes, max_log_ratio=5.0),
-            DirichletFusion(num_classes),
+        for fusion, params in (
+            ("moving_average", {}),
+            ("bayesian", {"max_log_ratio": 5.0}),
+            ("dirichlet", {}),
         ):
-            occ = OccupancyLayer(occ_mode)
-            occ.reset(frame.shape)
-            fusion.reset(frame.shape)
-            stepper.step(geometry, ego, occ, fusion)
+            gmap = GlobalRegionMap(
+                num_classes=num_classes,
+                fusion=fusion,
+                fusion_params=params,
+                occupancy=occ_mode,
+                ego_size=ego_size,
+                backend="numba",
+            )
+            gmap.integrate(ego, np.zeros(3))
     return time.perf_counter() - t0
 
 
-__all__ = ["Backend", "FusedStepper", "numba_available", "supports", "warm_up"]
+__all__ = [
+    "MISSING",
+    "Backend",
+    "FusedStepper",
+    "KernelArgs",
+    "kernel_args",
+    "kernel_params",
+    "numba_available",
+    "supports",
+    "warm_up",
+]

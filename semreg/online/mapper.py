@@ -23,7 +23,6 @@ anchors it at the true start pose so that ground truth and map share a frame.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -35,7 +34,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from semreg.errors import ConfigError, PipelineError
 from semreg.geometry import GridFrame, Intrinsics, as_pose, base_from_camera_matrix, se2_compose
-from semreg.labels import LABELS
 from semreg.online.config import (
     EgoMapperKind,
     LocalizationMode,
@@ -43,6 +41,7 @@ from semreg.online.config import (
 )
 from semreg.online.ego import EgoMapper, ProjectionMapper, SceneLabelMapper
 from semreg.online.observation import Observation, validate_observation
+from semreg.online.snapshot import RegionMap, region_map_of
 
 log = logging.getLogger(__name__)
 
@@ -103,25 +102,6 @@ class StepState:
     refused: bool
     timings: dict[str, float]
     global_map: Any
-
-
-@dataclass
-class RegionMap:
-    """A snapshot of the global region map, optionally cropped.
-
-    ``probabilities`` (C, H, W) float32 linear, summing to one on explored cells; ``argmax``
-    (H, W) int16 label ids, −1 where unexplored; ``uncertainty`` (H, W) float32 (normalised
-    entropy in [0, 1] unless the fusion defines its own); ``explored`` (H, W) bool;
-    ``occupancy`` (H, W) float32; ``frame`` the :class:`GridFrame` of these arrays.
-    """
-
-    probabilities: NDArray[np.float32]
-    argmax: NDArray[np.int16]
-    uncertainty: NDArray[np.float32]
-    explored: NDArray[np.bool_]
-    occupancy: NDArray[np.float32]
-    frame: GridFrame
-    labels: tuple[str, ...] = LABELS
 
 
 @dataclass
@@ -201,14 +181,14 @@ class OnlineRegionMapper:
         initial_pose: ArrayLike | None = None,
     ) -> OnlineRegionMapper:
         """Build every component from ``config``; ``classifier`` (any object with
-        ``predict_proba``) replaces the configured checkpoint; ``initial_pose`` (3,) anchors
-        the map frame (default the origin)."""
+        ``predict_proba``) replaces the configured checkpoint; ``initial_pose`` (3,) is the
+        first pose (default the origin); the map grows from there, in any direction."""
         clf = classifier if classifier is not None else load_classifier(config)
         return cls(
             config=config,
             classifier=clf,
             ego_mapper=build_ego_mapper(config),
-            global_map=build_global_map(config),
+            global_map=build_global_map(config, initial_pose),
             localizer_factory=localizer_factory(config),
             initial_pose=initial_pose,
         )
@@ -228,7 +208,7 @@ class OnlineRegionMapper:
         """The shipped pipeline: classifier checkpoint ``name`` (``"embedded"`` or a path),
         ``fusion`` and ``localization`` by name; ``image_size`` (H, W) of the stream (default
         the camera config's 224 x 224); other config sections by keyword, e.g.
-        ``map={"size": 801}``."""
+        ``map={"fusion_params": {"alpha0": 0.05}}``."""
         data: dict[str, Any] = {k: dict(v) for k, v in sections.items()}
         data.setdefault("classifier", {})["checkpoint"] = name
         data.setdefault("map", {})["fusion"] = fusion
@@ -246,7 +226,8 @@ class OnlineRegionMapper:
 
     @property
     def frame(self) -> GridFrame:
-        """The global map's GridFrame (world ↔ cell)."""
+        """The global map's GridFrame (world ↔ cell): the bounding box of what it holds so
+        far (it grows as the map does) unless the config gives the map a size."""
         return self.global_map.frame
 
     @property
@@ -394,13 +375,18 @@ class OnlineRegionMapper:
             self.trajectories.ground_truth.append(o.pose.copy())
 
     # -------------------------------------------------------------------------------- queries
-    def region_map(self, crop: bool = True, margin: int = 10) -> RegionMap:
+    def region_map(
+        self, crop: bool = True, margin: int = 10, frame: GridFrame | None = None
+    ) -> RegionMap:
         """Snapshot of the global map: probabilities (C, H, W), argmax, uncertainty, explored.
 
-        ``crop`` restricts it to the bounding box of explored cells plus ``margin`` cells (the
-        full G x G map otherwise); the returned ``frame`` locates the arrays in the world.
+        ``frame`` (e.g. a house's ground-truth frame, on the map's lattice) gives the arrays
+        on exactly that grid; otherwise ``crop`` restricts them to the bounding box of
+        explored cells plus ``margin`` cells (the map's extent otherwise: its view frame
+        when it has a size, else the bounding box of its tiles). The returned
+        ``frame`` locates the arrays in the world.
         """
-        return region_map_of(self.global_map, crop=crop, margin=margin)
+        return region_map_of(self.global_map, crop=crop, margin=margin, frame=frame)
 
     # -------------------------------------------------------------------------------- save/load
     def save(self, path: str | Path) -> Path:
@@ -504,40 +490,6 @@ def build_ego_mapper(config: OnlineConfig) -> EgoMapper:
     raise PipelineError(f"no ego mapper for kind {kind!r}")  # pragma: no cover
 
 
-def region_map_of(global_map: Any, crop: bool = True, margin: int = 10) -> RegionMap:
-    """:class:`RegionMap` snapshot of a ``semreg.maps.GlobalRegionMap`` (see
-    :meth:`OnlineRegionMapper.region_map`); uncertainty is the entropy divided by log C."""
-    from semreg.maps.registration import Window
-
-    frame: GridFrame = global_map.frame
-    window = None
-    out_frame = frame
-    if crop:
-        explored_full = global_map.explored_mask()
-        rr, cc = np.nonzero(explored_full)
-        if rr.size:
-            r0, r1 = max(int(rr.min()) - margin, 0), min(int(rr.max()) + margin + 1, frame.rows)
-            c0, c1 = max(int(cc.min()) - margin, 0), min(int(cc.max()) + margin + 1, frame.cols)
-            window = Window(r0, r1, c0, c1)
-            out_frame = GridFrame(
-                r1 - r0,
-                c1 - c0,
-                frame.resolution,
-                frame.x0 + c0 * frame.resolution,
-                frame.y0 - r0 * frame.resolution,
-            )
-    c = int(global_map.num_classes)
-    return RegionMap(
-        probabilities=global_map.probabilities(window),
-        argmax=global_map.argmax(window).astype(np.int16),
-        uncertainty=(global_map.uncertainty(window) / np.float32(math.log(c))).astype(np.float32),
-        explored=global_map.explored_mask(window),
-        occupancy=np.asarray(global_map.occupancy(window), dtype=np.float32),
-        frame=out_frame,
-        labels=tuple(global_map.labels),
-    )
-
-
 def load_classifier(config: OnlineConfig) -> RegionClassifierLike:
     """The region classifier named by ``config.classifier.checkpoint``."""
     from semreg.classify import RegionClassifier
@@ -545,17 +497,27 @@ def load_classifier(config: OnlineConfig) -> RegionClassifierLike:
     return RegionClassifier.from_pretrained(config.classifier.checkpoint)
 
 
-def build_global_map(config: OnlineConfig) -> Any:
-    """A fresh ``semreg.maps.GlobalRegionMap`` from ``config.map``."""
+def build_global_map(config: OnlineConfig, initial_pose: ArrayLike | None = None) -> Any:
+    """A fresh ``semreg.maps.GlobalRegionMap`` from ``config.map``.
+
+    Without a configured ``center`` the map's lattice is anchored at ``initial_pose`` (3,)
+    rounded to a multiple of the resolution (the origin by default), so that any start works
+    and ground truth on the same 5 cm lattice shares its cells.
+    """
     from semreg.maps import GlobalRegionMap
 
     m = config.map
+    center = m.center
+    if center is None:
+        start = np.zeros(3) if initial_pose is None else as_pose(initial_pose, "initial_pose")
+        res = float(m.resolution)
+        center = (round(float(start[0]) / res) * res, round(float(start[1]) / res) * res)
     return GlobalRegionMap(
         size=m.size,
         resolution=m.resolution,
         num_classes=m.num_classes,
         fusion=m.fusion.value,
-        center=m.center,
+        center=center,
         keep_keyframes=keeps_keyframes(config),
         fusion_params=dict(m.fusion_params),
     )
@@ -614,3 +576,23 @@ def map_from_bytes(data: bytes) -> Any:
     from semreg.online.io import call_with_file
 
     return call_with_file(GlobalRegionMap.load, data)
+
+
+__all__ = [
+    "MAPPER_STAGES",
+    "LocalizationEvent",
+    "OnlineRegionMapper",
+    "RegionClassifierLike",
+    "RegionMap",
+    "StepState",
+    "Trajectories",
+    "build_ego_mapper",
+    "build_global_map",
+    "camera_intrinsics",
+    "keeps_keyframes",
+    "load_classifier",
+    "localizer_factory",
+    "map_from_bytes",
+    "map_to_bytes",
+    "region_map_of",
+]
