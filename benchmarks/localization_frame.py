@@ -22,7 +22,8 @@ import numpy as np
 
 from localization import CameraModel, Localizer, LocalizerConfig
 from localization.graph import PoseGraph
-from localization.pipeline import PLANAR_SETTING, make_odometry
+from localization.pipeline import make_odometry
+from localization.presets import PLANAR_SETTING
 
 
 def _frames(

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from localization.presets import SIM_NOISE_SENSOR
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError, PipelineError
 from semreg.online.config import OnlineConfig
@@ -172,13 +173,20 @@ def make_spec(
     ambiguity: float | None = None,
     online: OnlineConfig | None = None,
     explorer: dict[str, Any] | None = None,
+    sensor: str | None = None,
 ) -> EpisodeSpec:
-    """Validated :class:`EpisodeSpec` from plain arguments (ConfigError on bad values)."""
+    """Validated :class:`EpisodeSpec` from plain arguments (ConfigError on bad values);
+    ``sensor`` sets the localiser's sensor profile (see :func:`run_episode`)."""
     base = online if online is not None else OnlineConfig()
+    loc: dict[str, Any] = {"mode": localization}
+    if sensor == "auto" and noise not in SIM_NOISE_SENSOR:
+        raise ConfigError(f"no sensor profile for noise {noise!r}; name one with sensor=")
+    if sensor is not None:
+        loc["sensor"] = SIM_NOISE_SENSOR[noise] if sensor == "auto" else sensor
     try:
         cfg = base.updated(
             map={"fusion": fusion},
-            localization={"mode": localization},
+            localization=loc,
             ego={"kind": ego},
             camera={"width": image_size, "height": image_size},
         )
@@ -212,11 +220,15 @@ def run_episode(
     explorer: dict[str, Any] | None = None,
     progress: ProgressFn | None = None,
     on_step: StepHook | None = None,
+    sensor: str | None = None,
 ) -> EpisodeResult:
     """Run one exploration episode with the online mapper; see the module docstring.
 
     ``fusion`` / ``localization`` / ``ego`` name the strategies, ``noise`` the simulator
-    preset, ``image_size`` the square image side in pixels; ``classifier`` replaces the
+    preset, ``image_size`` the square image side in pixels; ``sensor`` the localiser's
+    sensor profile (``localization.presets``; ``"auto"`` = the one matching ``noise``:
+    ``none`` → ``exact``, ``seed_noisy`` → ``biased_odometer``, ``actuation_only`` →
+    ``commanded_motion``; None = the online config's own); ``classifier`` replaces the
     shipped embedded one (``predict_proba(rgb) -> (C,)``); ``progress(done, total)`` is called
     after every step; ``on_step(obs, state)`` sees every observation and mapper state.
     """
@@ -232,6 +244,7 @@ def run_episode(
         ambiguity=ambiguity,
         online=online,
         explorer=explorer,
+        sensor=sensor,
     )
     return run_spec(spec, classifier=classifier, progress=progress, on_step=on_step)
 

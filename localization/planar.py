@@ -217,7 +217,11 @@ class PlanarParams:
     every later direction updates along with the heading, instead of being fixed by the
     first frame. ``wall_grid_frames``: the grid is the mean direction (modulo 90°) of the
     first that many frames with a direction, each placed at its odometry heading, and no
-    heading is corrected before it is complete (1 = the first frame's).
+    heading is corrected before it is complete (1 = the first frame's). ``partial_info``
+    (1/m², > 0): a horizontal direction counts as unconstrained (``icp_partial``) only when
+    the scan's information along it is below this as well as below the prior's; 0 = the
+    prior's alone. With a near-perfect prior every scan is less informative than the prior,
+    and without a floor every step would be reported as degenerate geometry.
     """
 
     voxel: float = 0.03
@@ -260,6 +264,7 @@ class PlanarParams:
     wall_grid_frames: int = 1
     turn_chi2: float = 0.0
     turn_sigma: float = 0.0087
+    partial_info: float = 0.0
 
     def __post_init__(self) -> None:
         pos: tuple[float, ...] = (self.voxel, self.keyframe_distance, self.keyframe_angle)
@@ -318,7 +323,7 @@ class PlanarParams:
             )
         if self.wall_grid_frames < 1:
             raise LocalizationConfigError(f"wall_grid_frames must be >= 1: {self.wall_grid_frames}")
-        for name in ("turn_chi2", "turn_sigma"):
+        for name in ("turn_chi2", "turn_sigma", "partial_info"):
             v = getattr(self, name)
             if isinstance(v, bool) or not (math.isfinite(v) and v >= 0):
                 raise LocalizationConfigError(f"{name} must be a finite number >= 0: {v!r}")
@@ -912,7 +917,10 @@ class PlanarScanOdometry:
                     self._anchor_floor = self._frame
                 src = SOURCE_ICP
                 ev, vec = np.linalg.eigh(info[:2, :2])
-                if ev[0] < 1.0 / prior_cov[0, 0]:  # the prior's xy block is isotropic
+                weak = 1.0 / prior_cov[0, 0]  # the prior's xy block is isotropic
+                if pp.partial_info > 0:
+                    weak = min(weak, pp.partial_info)
+                if ev[0] < weak:
                     src = SOURCE_ICP_PARTIAL
                     along = r3[:2, :2].T @ vec[:, 0]
                     fallback = (

@@ -55,7 +55,8 @@ from localization import CameraModel, Localizer, LocalizerConfig
 from localization.errors import LocalizationConfigError, LocalizationError
 from localization.geometry import se2_between, se2_integrate, wrap_angle
 from localization.odometry import OdometryStep
-from localization.pipeline import PLANAR_SETTING, OdometryBackend, make_loop_params, make_odometry
+from localization.pipeline import OdometryBackend, make_loop_params, make_odometry
+from localization.presets import SIM_NOISE_SENSOR
 from localization.trajectory import ate
 
 FloatArray = NDArray[np.float64]
@@ -582,211 +583,27 @@ def run_localization_ate(
     return result
 
 
-#: The planar backend's step covariances are already its MAP covariance ×4 (``cov_inflation``),
-#: so the closure gate and PCM scale them by 2 instead of the library's 4: with 4, one
-#: false closure in 8 ``actuation_only`` outlier runs of 40 survived GNC (up to 43× the clean
-#: ATE); with 2 none did in the 8 of them rerun, at the same clean ATE (docs/results).
-#: 1.5 over all 200 episodes (fifteenth session) moves which false closures survive rather
-#: than how many: 3 episodes keep one at 30 % instead of 2 (of 2 780 injected), at a clean
-#: mean of 0.094 against 0.095 m (docs/results).
-PLANAR_DRIFT_SCALE = 2.0
-
-#: ``actuation_only`` loop closures: keyframes that see one wall direction or few points are a
-#: second tier that fills the candidate slots the others leave, and a closure whose
-#: registration leaves one translation direction open is kept as a partial closure
-#: (``LoopClosureParams.partial_ratio``) — a turn in place facing one wall is where the bare
-#: command's heading errors enter (house 5006: 0.06 rad over steps 46–51, graph 0.526 →
-#: 0.079 m). Not on ``seed_noisy``: under its depth noise the extra keyframes' closures carry
-#: 1–2 cm / 0.01–0.02 rad errors, and on seed 5 the episodes worse than their own odometry
-#: went 2 → 5 (docs/localization.md).
-ACTUATION_LOOP_SETTING: dict[str, float] = {
-    "partial_min_points": 60,
-    "partial_ratio": 0.05,
-}
-
-#: ``actuation_only`` closure verification against a submap (``LoopConfig.submap``): the
-#: older keyframe merged with its ±3 neighbours, placed by the graph's estimate. A turn in
-#: place facing one wall leaves single keyframes that register with fitness 0.3–0.5 when
-#: the robot comes back (house 3001: no closure from its first 40 steps, the graph 0.544 m
-#: against KISS-ICP's 0.462 for the rest of the run; with the submap 0.070 m). All 200
-#: episodes, graph-only: mean 0.090 -> 0.080 m, 43 better and 8 worse by > 1 cm; it takes
-#: :data:`ACTUATION_PARKED_SETTING` with it, for the outlier runs (eighteenth session,
-#: docs/results/localization.md).
-ACTUATION_SUBMAP_SETTING: dict[str, int] = {"submap": 3}
-
-#: ``actuation_only`` parked closures (``GraphConfig.parked_chain_chi2``): a parked closure
-#: takes part in a batch check only while it is within χ²(3, 99.9 %) of the odometry chain
-#: alone. The submap's extra true closures bring proportionally more injected false ones,
-#: and in house 8000 (10 %) two of them, 1 -> 22 and 11 -> 33, parked by the gate at χ² 93
-#: and 80, confirmed each other through a short cycle and outvoted the true 2 -> 36 (4.13x
-#: the clean graph; 1.00x with the test).
-ACTUATION_PARKED_SETTING: dict[str, float] = {"parked_chain_chi2": 16.266}
-
-#: ``actuation_only`` scan-matched steps' heading variance in the graph
-#: (``GraphConfig.step_heading_scale``; steps on the reported motion keep theirs, nineteenth
-#: session): × 0.25 (σ halved). The planar steps' heading σ is about ten times their error
-#: there (house 13, steps 5–76: 0.0166 rad rms against 0.0016), so a false closure 0.18 rad
-#: off within the claimed drift passed the gate, PCM and GNC (30 % run 4.67x; 1.00x with the
-#: scale). All 200 episodes with the submap and the chain test: mean 0.080 -> 0.076 m, every
-#: 10 % run within 1.015x (1.191 before); 0.1 doubled house 8000's clean graph (eighteenth
-#: session, docs/results).
-ACTUATION_HEADING_SETTING: dict[str, float] = {"step_heading_scale": 0.25}
-
-#: ``actuation_only`` restarted closure registration (``LoopConfig.restart_below``): a
-#: verification matching less than 95 % of the scan is registered again from six starts
-#: around the guess, and a fit matching clearly more of it wins. In house 4006 the guesses
-#: of 10-13 -> 201-213 were 0.2-0.3 rad off, their registrations stopped in a neighbouring
-#: minimum 0.53 m from the truth at fitness 0.62-0.78 (rmse < 3 mm, accepted with σ 8 cm)
-#: where the truth matches the whole scan, and in the 30 % run GNC kept them over the true
-#: closures (2.61x the clean graph; 1.00x with the restart). All 200 episodes, graph-only:
-#: mean 0.076 -> 0.066 m (nineteenth session, docs/results/localization.md).
-ACTUATION_RESTART_SETTING: dict[str, float] = {"restart_below": 0.95}
-
-#: ``actuation_only`` turn check (``PlanarParams.turn_chi2``, χ²(1) at 99.9 %): a scan-to-map
-#: step can carry a correction of the frames before it (house 5011, step 390: the window map
-#: held three keyframes placed by a fallback turn 0.22 rad off, the registration snapped back
-#: to the older ones, 0.21 rad off as a step at σθ 0.027), which the graph cannot tell from
-#: a wrong step. Consecutive frames' wall directions measure the turn itself (on four houses
-#: to 4.9 mrad rms of the step's heading error); a step that disagrees gets its covariance
-#: widened by the frame-to-frame registration's offset. All 200 episodes: 5011 0.127 ->
-#: 0.052 m, its 30 % run 1.77x -> 1.00x (twentieth session, docs/results).
-ACTUATION_TURN_SETTING: dict[str, float] = {"turn_chi2": 10.83}
-
-
-#: ``seed_noisy`` planar map: the persistent map (``PlanarParams.map_radius``) instead of the
-#: last 20 keyframes, so the odometry re-registers against a room's first map when it comes
-#: back, as KISS-ICP's voxel map does. The window map forgets a room after about 20 steps;
-#: in houses where KISS-ICP's ATE was a third of the planar odometry's, the planar heading
-#: drift accumulated while KISS-ICP's stayed bounded (house 14: planar 0.157 m, KISS-ICP
-#: 0.037 m with larger per-step errors). Seed 3: odometry 0.196 → 0.076 m (docs/results).
-SEED_NOISY_MAP_SETTING: dict[str, float] = {"map_radius": 8.0}
-
-#: ``seed_noisy`` wall-direction heading (``localization.planar``, "Wall directions"): the
-#: persistent map bounds the drift in a mapped room, but a heading error taken in while a
-#: room is first mapped stays in its map (house 6009: 2.9° mean heading error, 0.184 m).
-#: The simulator's walls meet at right angles, so a scan's wall direction measures the
-#: heading; σ 0.5° (the per-frame error against the truth was 0.52–0.69° in five houses).
-#: All 200 episodes: odometry mean 0.074 → 0.060 m, graph 0.073 → 0.061 m (docs/results).
-#: Since the fourteenth session the grid is the mean direction of the first 30 frames that
-#: have one (``wall_grid_frames``) instead of the first frame's: one frame's direction is off
-#: by 0.5–0.6° rms, and that error held for the whole run (house 1008: −1° for 500 steps,
-#: 0.235 m with the depth blocks below; 30 frames chosen on seeds 0–1, odometry mean 0.051 →
-#: 0.044 m with them, 10 frames 0.052, 60 frames 0.046; docs/results).
-SEED_NOISY_WALL_SETTING: dict[str, float] = {"wall_sigma": 0.0087, "wall_grid_frames": 30}
-
-#: ``seed_noisy`` depth: the Redwood model reads every pixel from the first pixel of its 2 x 2
-#: block (``semreg.sim.noise.depth_block``), so each pixel is back-projected along that
-#: pixel's ray (``CloudParams.depth_block``). At its own ray every odd column's copy of its
-#: even neighbour sits one pixel off; at the planar backend's stride 1 (128² frames) that
-#: ghost biased the steps (lateral error −0.003 × the forward motion, in 87 % of 91
-#: episodes) and the wall directions (−0.2°). KISS-ICP reads every second pixel and is
-#: unchanged by it. Fourteenth session (docs/results).
-SEED_NOISY_CLOUD_SETTING: dict[str, int] = {"depth_block": 2}
-
-#: ``seed_noisy`` drift scale of the closure gate and PCM, with the persistent map: the
-#: map-anchored odometry's error between two poses that see the same room stays at a few
-#: centimetres however many steps apart they are, where the steps' independent covariances
-#: grow without bound; at :data:`PLANAR_DRIFT_SCALE` the gate let in verified closures far
-#: worse than the odometry (house 9: one 0.27 m off where the odometry's relative pose was
-#: 0.014 m off; graph 0.108 m against the odometry's 0.036). Graph replays of 70 episodes:
-#: episodes worse than their own odometry by > 10 % 19 (2.0) → 14 (0.5) → 9 (0.25) → 0 (0.1),
-#: graph mean 0.069 → 0.061 m at 0.25 (docs/results). With the wall-direction heading the
-#: odometry is more consistent still, and at 0.25 the graph ended more than 10 % worse than
-#: its own odometry in 29 of 200 episodes (house 7019: 0.029 → 0.270 m); at 0.1 in 3, at the
-#: same mean (0.0608 / 0.0611 m) and 25 instead of 27 over 1.1× KISS-ICP (twelfth session).
-SEED_NOISY_DRIFT_SCALE = 0.1
-
-#: ``seed_noisy`` reported-motion prior before the odometer calibration has samples: the
-#: pose sensor over-reports every turn by 0.0157 rad, the same sign on every step, which the
-#: library's per-step σ (0.01 + 0.1·|Δθ| rad) treats as independent noise, so the MAP step
-#: takes a third of the bias wherever the scan's heading information is weak (house 3001: 14
-#: partial turns in a 2 m-wide room, −0.3 to −0.85° each; with the true motion as the prior
-#: the odometry's ATE is 0.038 m instead of 0.154). Once calibrated the prior's σ is the
-#: calibration's own and this setting no longer applies.
-SEED_NOISY_PRIOR_SETTING: dict[str, float] = {"prior_theta": 0.03, "prior_theta_per_rad": 0.3}
-
-
-#: ``seed_noisy`` odometer calibration: a class short of samples takes the other class's
-#: offset (``CalibrationConfig.pool_classes``). The small classes (turns in place, the yaw of
-#: straight moves) fill slowly, and until corrected their samples are drawn towards the
-#: uncorrected report: without pooling the learnt small-class offsets were 0.0207 m / 0.0139
-#: rad, with it 0.0227 m / 0.0156 rad, against the simulator's 0.025 m / 0.0157 rad in every
-#: class (sixteenth session, docs/results).
-SEED_NOISY_CALIBRATION_SETTING: dict[str, Any] = {"pool_classes": True}
-
 #: The house of the calibration run that gives the stored calibration
 #: (:func:`with_stored_calibration`): outside the experiment's houses (``seed * 1000 +
 #: episode``, 0–9019 for seeds 0–9) and the online pipeline's (900001–900020).
 CALIBRATION_HOUSE = 99_999
 
 
-#: Both presets: the closure information test against the odometry chain's drift rather
-#: than the current marginals (``GraphConfig.info_from_chain``). With the marginals, a closure
-#: accepted at a revisit made the revisit's other closures "redundant", and they were dropped
-#: for good; when a batch check then removed the first one, the revisit's information was
-#: lost (house 7019, 30 % false closures: three aliased closures outvoted the one true
-#: closure left, 0.027 -> 0.074 m). Fifteenth session (docs/results).
-GRAPH_SETTING: dict[str, bool] = {"info_from_chain": True}
-
-
 def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
-    """The Localizer settings the experiment uses (chosen on seed-0 episodes, see
-    docs/results/localization.md): the planar point-to-line backend with
-    ``localization.pipeline.PLANAR_SETTING`` (the correlative search as a second start), with
-    the reported motion's covariance matched to the preset's odometry source.
-    ``seed_noisy`` reports the executed motion through a biased pose sensor, so the online
-    odometer calibration is on (pooled, :data:`SEED_NOISY_CALIBRATION_SETTING`), with
-    :data:`SEED_NOISY_PRIOR_SETTING` before it has samples (the experiment also starts it
-    from a stored calibration, :func:`with_stored_calibration`),
-    and the planar odometry keeps a persistent map (:data:`SEED_NOISY_MAP_SETTING`) and
-    takes the heading the walls' directions measure (:data:`SEED_NOISY_WALL_SETTING`), and
-    every depth pixel is back-projected along its Redwood block's ray
-    (:data:`SEED_NOISY_CLOUD_SETTING`);
-    ``actuation_only`` reports the bare command while LoCoBot
-    actuation noise moves the robot (measured on the recordings: mean |error| 4 cm, 4 cm,
-    0.075 rad per step, up to 0.23 m / 0.31 rad), where the calibration was measured to hurt
-    and is off; it also takes the partial loop closures of :data:`ACTUATION_LOOP_SETTING`,
-    closures verified against a submap (:data:`ACTUATION_SUBMAP_SETTING`), the chain test
-    of parked closures (:data:`ACTUATION_PARKED_SETTING`), the steps' heading variance
-    × 0.25 in the graph (:data:`ACTUATION_HEADING_SETTING`), restarted closure
-    registration (:data:`ACTUATION_RESTART_SETTING`) and the turn check of the planar
-    odometry (:data:`ACTUATION_TURN_SETTING`).
-    ``actuation_only`` uses :data:`PLANAR_DRIFT_SCALE`, ``seed_noisy``
-    :data:`SEED_NOISY_DRIFT_SCALE`; both take the graph's default second chance for closures
-    GNC removes (``GraphConfig.repark_removed``: with 30 % false closures house 4006 lost
-    two true closures to an early batch check)."""
-    if preset == "actuation_only":
-        return LocalizerConfig(
-            icp={"backend": "planar"},
-            planar={**PLANAR_SETTING, **ACTUATION_TURN_SETTING},
-            calibration={"enabled": False},
-            graph={
-                "drift_scale": PLANAR_DRIFT_SCALE,
-                **GRAPH_SETTING,
-                **ACTUATION_PARKED_SETTING,
-                **ACTUATION_HEADING_SETTING,
-            },
-            loop={
-                **ACTUATION_LOOP_SETTING,
-                **ACTUATION_SUBMAP_SETTING,
-                **ACTUATION_RESTART_SETTING,
-            },
-            noise={
-                "prior_xy": 0.05,
-                "prior_xy_per_m": 0.10,
-                "prior_theta": 0.08,
-                "prior_theta_per_rad": 0.20,
-                "prior_theta_per_m": 0.05,
-            },
+    """The Localizer setting of noise ``preset``: the library's sensor profile
+    (:data:`localization.presets.SIM_NOISE_SENSOR`: ``seed_noisy`` →
+    ``biased_odometer``, ``actuation_only`` → ``commanded_motion``, ``none`` → ``exact``;
+    docstrings of :mod:`localization.presets` say why each choice). The experiment also
+    starts a ``biased_odometer`` run from a stored calibration
+    (:func:`with_stored_calibration`); that belongs to the robot, not to the config.
+    :class:`LocalizationConfigError` for a preset without a profile."""
+    sensor = SIM_NOISE_SENSOR.get(preset)
+    if sensor is None:
+        raise LocalizationConfigError(
+            f"no localization profile for noise preset {preset!r}; "
+            f"expected one of {sorted(SIM_NOISE_SENSOR)}"
         )
-    return LocalizerConfig(
-        icp={"backend": "planar"},
-        cloud=SEED_NOISY_CLOUD_SETTING,
-        planar={**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING, **SEED_NOISY_WALL_SETTING},
-        calibration={"enabled": True, **SEED_NOISY_CALIBRATION_SETTING},
-        graph={"drift_scale": SEED_NOISY_DRIFT_SCALE, **GRAPH_SETTING},
-        noise=SEED_NOISY_PRIOR_SETTING,
-    )
+    return LocalizerConfig.preset(sensor)
 
 
 #: The KISS-ICP comparator's reported-motion prior per preset, where it is not the graph

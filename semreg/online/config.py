@@ -165,8 +165,8 @@ class MapConfig(_Section):
 
 
 def _default_localization_options() -> dict[str, dict[str, Any]]:
-    # "planar" is localization.pipeline.PLANAR_SETTING, spelt out so that importing the config
-    # does not import gtsam (the mapper imports localization only when it localises); a test
+    # "planar" is localization.presets.PLANAR_SETTING, spelt out so that importing the config
+    # does not import localization (the mapper imports it only when it localises); a test
     # keeps the two equal
     return {
         "icp": {"backend": "planar"},
@@ -181,30 +181,43 @@ def _default_localization_options() -> dict[str, dict[str, Any]]:
 
 
 class LocalizationConfig(_Section):
-    """Localisation mode and the threshold above which a past-pose correction re-fuses."""
+    """Localisation mode, sensor profile and the threshold above which a past-pose
+    correction re-fuses."""
 
     mode: LocalizationMode = LocalizationMode.POSE_GRAPH
     #: Re-fuse keyframes when the localiser reports a correction of past poses.
     refuse_on_correction: bool = True
-    #: Sections of ``localization.LocalizerConfig`` to override, e.g. ``{"loop": {...}}``.
-    #: The default is the accuracy-first setting measured in docs/results/localization.md:
-    #: planar point-to-line odometry with the correlative search, with the online odometer
-    #: calibration (right for an exact or a biased odometer such as the simulator's
-    #: ``none`` / ``seed_noisy``; for bare commanded motion switch it off and take the loop
-    #: settings measured for it, ``{"calibration": {"enabled": False}, "loop":
-    #: {**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING, **ACTUATION_RESTART_SETTING}, "graph":
-    #: {**ACTUATION_PARKED_SETTING, **ACTUATION_HEADING_SETTING}, "planar": {**PLANAR_SETTING,
-    #: **ACTUATION_TURN_SETTING}}`` from
-    #: ``evaluation.experiments.localization_ate``; the
-    #: experiment's setting also has a wider prior and drift scale,
-    #: ``default_experiment_config("actuation_only")``). ``{}`` = the library defaults
-    #: (KISS-ICP).
+    #: A sensor profile of ``localization.presets`` (``"exact"``, ``"biased_odometer"``,
+    #: ``"commanded_motion"``): the measured-best localiser setting for that odometry source
+    #: (docs/localization.md, Presets). None = ``options`` alone.
+    sensor: str | None = None
+    #: Sections of ``localization.LocalizerConfig`` to override, e.g. ``{"loop": {...}}``:
+    #: over the ``sensor`` profile when one is set (where the no-sensor default below counts
+    #: as no override), else over the library defaults (``{}`` = KISS-ICP). The no-sensor
+    #: default is planar point-to-line odometry with the correlative search and the online
+    #: odometer calibration (``localization.presets.PLANAR_SETTING``).
     options: dict[str, dict[str, Any]] = Field(default_factory=_default_localization_options)
 
     @field_validator("mode", mode="before")
     @classmethod
     def _mode(cls, v: Any) -> LocalizationMode:
         return LocalizationMode.resolve(v)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _sensor(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or data.get("sensor") is None:
+            return data
+        from localization.presets import PRESETS
+
+        name = data["sensor"]
+        key = name.strip().lower().replace("-", "_") if isinstance(name, str) else name
+        if key not in PRESETS:
+            raise ValueError(f"unknown sensor {name!r}; expected one of {sorted(PRESETS)}")
+        options = data.get("options")
+        if options is None or options == _default_localization_options():
+            options = {}
+        return {**data, "sensor": key, "options": options}
 
 
 class OnlineConfig(_Section):

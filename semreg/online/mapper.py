@@ -223,16 +223,21 @@ class OnlineRegionMapper:
         image_size: tuple[int, int] | None = None,
         classifier: RegionClassifierLike | None = None,
         initial_pose: ArrayLike | None = None,
+        sensor: str | None = None,
         **sections: dict[str, Any],
     ) -> OnlineRegionMapper:
         """The shipped pipeline: classifier checkpoint ``name`` (``"embedded"`` or a path),
         ``fusion`` and ``localization`` by name; ``image_size`` (H, W) of the stream (default
-        the camera config's 224 x 224); other config sections by keyword, e.g.
+        the camera config's 224 x 224); ``sensor`` the odometry's profile
+        (``localization.presets``: ``"exact"``, ``"biased_odometer"``,
+        ``"commanded_motion"``); other config sections by keyword, e.g.
         ``map={"size": 801}``."""
         data: dict[str, Any] = {k: dict(v) for k, v in sections.items()}
         data.setdefault("classifier", {})["checkpoint"] = name
         data.setdefault("map", {})["fusion"] = fusion
         data.setdefault("localization", {})["mode"] = localization
+        if sensor is not None:
+            data["localization"]["sensor"] = sensor
         if image_size is not None:
             data.setdefault("camera", {}).update(height=image_size[0], width=image_size[1])
         config = OnlineConfig.build(**data)
@@ -572,7 +577,11 @@ def localizer_factory(config: OnlineConfig) -> Any:
         k.width, k.height, k.fx, k.fy, k.cx, k.cy, float(config.camera.camera_height)
     )
     try:
-        loc_config = LocalizerConfig(mode=mode.value, **dict(config.localization.options))
+        sensor, options = config.localization.sensor, dict(config.localization.options)
+        if sensor is not None:
+            loc_config = LocalizerConfig.preset(sensor, mode=mode.value, **options)
+        else:
+            loc_config = LocalizerConfig(mode=mode.value, **options)
     except ValueError as exc:
         raise ConfigError(f"invalid localization options: {exc}") from exc
 

@@ -9,9 +9,9 @@ import pytest
 from conftest import Episode
 
 from localization.calibration import CalibrationParams, OdometerCalibration
+from localization.config import CalibrationConfig
 from localization.errors import LocalizationConfigError, PoseError
 from localization.odometry import CloudParams, KissIcpOdometry, MotionNoise, calibrated_prior
-from localization.pipeline import CalibrationConfig
 
 
 def _motions(n: int, rng: np.random.Generator) -> np.ndarray:

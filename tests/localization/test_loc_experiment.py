@@ -434,7 +434,7 @@ def test_partial_closures_recover_the_heading_of_a_turn_facing_one_wall() -> Non
     0.06 rad of heading error that no well-spread keyframe sees again; every later pose
     inherits it. Keyframes of that wall become eligible, their closures are kept as partial
     ones (the along-wall translation widened), and the graph takes the heading back."""
-    from evaluation.experiments.localization_ate import ACTUATION_LOOP_SETTING
+    from localization.presets import ACTUATION_LOOP_SETTING
 
     rec, base = _recorded(5006, eighteenth=False)
     gt = rec.poses

@@ -25,7 +25,7 @@ from localization.odometry import (
     MotionNoise,
     depth_to_base_grid,
 )
-from localization.pipeline import PLANAR_SETTING, make_odometry
+from localization.pipeline import make_odometry
 from localization.planar import (
     WALL_MIN_POINTS,
     PersistentScanMap,
@@ -39,6 +39,7 @@ from localization.planar import (
     vertical_scan,
     wall_direction,
 )
+from localization.presets import PLANAR_SETTING
 from localization.synthetic import BoxWorld, biased_odometry
 
 

@@ -151,10 +151,8 @@ def test_a_bool_is_not_a_turn_setting(field: str) -> None:
 
 def test_the_check_is_off_by_default_and_on_in_the_actuation_only_setting() -> None:
     pytest.importorskip("semreg.sim")
-    from evaluation.experiments.localization_ate import (
-        ACTUATION_TURN_SETTING,
-        default_experiment_config,
-    )
+    from evaluation.experiments.localization_ate import default_experiment_config
+    from localization.presets import ACTUATION_TURN_SETTING
 
     assert PlanarParams().turn_chi2 == 0.0
     assert (
