@@ -148,8 +148,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             t_kfull = _timed(kloc.step, depths, odo)
         else:
             k_note = "not run (the calibration run did not calibrate)"
-    # the same without the wall-direction heading (twelfth session), and with the window map
-    # and neither (the seed_noisy setting before the eleventh session)
+    # the same without the wall-direction heading, and with the window map and neither
+    # (what each of the two mechanisms costs per frame)
     nd = ccfg.model_dump()
     nd["planar"] = {**nd["planar"], "wall_sigma": 0.0}
     nloc = Localizer(LocalizerConfig(**nd), cam, (0.0, 0.0, 0.0))
@@ -215,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{ms(t_cfull) / ms(t_nfull):.2f}",
         ),
         (
-            "  window map, no wall heading (before the eleventh session), median / p90",
+            "  window map, no wall heading, median / p90",
             f"{ms(t_wfull):.2f} / {ms(t_wfull, 90):.2f} ms",
         ),
         (

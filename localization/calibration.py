@@ -94,7 +94,7 @@ class CalibrationParams:
     the first 30–60 steps kept the uncalibrated σ (about 1.7° per step under the
     experiment's ``seed_noisy`` setting) for a prior that is accurate to 0.06°, and the
     scan matcher's heading errors on a young map (up to 1.2° in one step) turned the whole
-    run (docs/results/localization.md, seventeenth session). ``pool_classes``: a
+    run (docs/results/localization.md). ``pool_classes``: a
     class with fewer than ``min_samples // 2`` samples takes the other class's online
     offset of the same quantity (moves ↔ small displacements, turns ↔ small heading
     changes) instead of none. A class's offset is therefore its own samples' median, else

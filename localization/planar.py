@@ -59,8 +59,8 @@ Keyframe anchors (``anchors``, off by default): the registration measures the po
 the local map's keyframes, so a full step can also report its scan's information as
 :class:`~localization.odometry.StepAnchor` factors to the keyframes that hold the most of its
 matched points (split by match count); the pose graph then links the step to those
-keyframes instead of only to the previous pose. Measured in docs/results/localization.md
-(seventh session): it makes lone false closures fail the gate but loses clean accuracy in
+keyframes instead of only to the previous pose. Measured in docs/results/localization.md:
+it makes lone false closures fail the gate but loses clean accuracy in
 some houses (the long-range closures that recover a gross odometry error stop arriving), so
 the experiment does not use it.
 
@@ -96,14 +96,14 @@ variance plus σ², and every later direction updates it and the heading jointly
 share of the innovation's variance), so the grid tends to the mean of the directions
 measured; on the `seed_noisy` episodes it repairs some houses whose first direction is off
 (7002: 0.232 → 0.046 m odometry ATE) and breaks others (9016: 0.031 → 0.620 m), at the same
-count against KISS-ICP, so it is off in the experiment (results page, thirteenth session).
+count against KISS-ICP, so it is off in the experiment (docs/results/localization.md).
 With ``wall_grid_frames`` = n > 1 the grid is the mean direction (modulo 90°) of the first n
 frames with one, each placed at its odometry heading, and no heading is corrected before it
 is complete: one frame's direction is off by about 0.5° rms, the mean of n by less (the
-experiment's ``seed_noisy`` setting takes n = 30; results page, fourteenth session).
+experiment's ``seed_noisy`` setting takes n = 30; docs/results/localization.md).
 A correction applied in the graph instead (a heading prior per pose) was measured to make
 the trajectory worse: the odometry's positions were registered with its heading error, so
-correcting the heading alone moved them (docs/results/localization.md, twelfth session).
+correcting the heading alone moved them (docs/results/localization.md).
 
 Turn check (``turn_chi2`` > 0, off by default): a scan-to-map step measures the pose against
 the local map, not against the previous frame. When the map holds frames placed with an

@@ -611,7 +611,7 @@ def default_experiment_config(preset: str = "seed_noisy") -> LocalizerConfig:
 #: KISS-ICP column was measured. :data:`SEED_NOISY_PRIOR_SETTING` is chosen for the planar
 #: MAP step; on KISS-ICP it widens the correction gate (the registration's χ² against the
 #: prior), which then passes registrations that lost track (house 1019: KISS-ICP 0.274 →
-#: 5.343 m; over the 200 ``seed_noisy`` episodes 0.263 → 0.376 m mean, thirteenth session).
+#: 5.343 m; over the 200 ``seed_noisy`` episodes 0.263 → 0.376 m mean).
 KISS_COMPARATOR_NOISE: dict[str, dict[str, float]] = {
     "seed_noisy": {"prior_theta": 0.01, "prior_theta_per_rad": 0.1},
 }
@@ -658,10 +658,10 @@ def with_stored_calibration(
     to the robot, not the house, so a calibration learnt once is where a run starts. With
     neither, the first ``min_samples`` steps of every episode take the biased report (house
     3001: 12 partial turns in place facing one wall at steps 36–48, each over-reported by
-    2.5 cm, before the calibration has its 30 samples; sixteenth session); with the offsets
+    2.5 cm, before the calibration has its 30 samples); with the offsets
     alone they take the uncalibrated σ (``SEED_NOISY_PRIOR_SETTING``: 1.7° and more per
     step, for a corrected report accurate to 0.06°), and the scan matcher's heading errors
-    on a young map turn the whole run (house 8002, step 10: 1.2°; seventeenth session,
+    on a young map turn the whole run (house 8002, step 10: 1.2°;
     docs/results). Only for the planar backend: KISS-ICP was measured worse with the stored
     offsets (:data:`KISS_COMPARATOR_CALIBRATION`), and a KISS-ICP config is returned
     unchanged."""
@@ -679,7 +679,7 @@ def with_stored_calibration(
 #: planar setting's pooled classes and stored calibration. With both, over the first 17
 #: ``seed_noisy`` episodes, KISS-ICP's mean ATE went 0.138 -> 0.209 m (house 2: 0.114 ->
 #: 0.619 m) while the planar odometry's went 0.059 -> 0.045 m; the comparator keeps the
-#: calibration every earlier table measured it with (sixteenth session, docs/results).
+#: calibration every earlier table measured it with (docs/results).
 KISS_COMPARATOR_CALIBRATION: dict[str, Any] = {
     "initial_offsets": None,
     "initial_sigma": None,

@@ -270,7 +270,7 @@ def test_a_stored_sigma_is_the_prior_covariance_until_the_online_estimate() -> N
     np.testing.assert_array_equal(u, later.correct(rep[0]))
     np.testing.assert_allclose(c0, cov)
     assert not np.allclose(c0, noise.prior_covariance(rep[0]))  # not the report's σ
-    # with the offsets alone the report's σ stays (the sixteenth session's setting)
+    # with the offsets alone the report's σ stays (no stored σ: the uncalibrated prior's)
     offsets_only = OdometerCalibration(CalibrationParams(initial_offsets=learnt.class_offsets))
     assert offsets_only.initial_covariance() is None
     np.testing.assert_array_equal(
