@@ -50,7 +50,7 @@ from localization.geometry import (
 logger = logging.getLogger(__name__)
 
 if TYPE_CHECKING:  # planar imports this module; the annotation only
-    from localization.planar import Scan2D
+    from localization.planar.scan import Scan2D
 
 FloatArray = NDArray[np.float64]
 
