@@ -18,6 +18,7 @@ from localization.consistency import CHI2_3DOF_95
 from localization.errors import LocalizationConfigError
 from localization.loop_closure import LoopClosureParams
 from localization.planar import PlanarParams
+from localization.presets import PROFILES, resolve
 
 
 class LocalizationMode(str, Enum):
@@ -330,9 +331,25 @@ class LocalizerConfig(_Section):
     @classmethod
     def preset(cls, name: str, **sections: Any) -> LocalizerConfig:
         """The named sensor profile of :mod:`localization.presets` (``"exact"``,
-        ``"biased_odometer"``, ``"commanded_motion"``), with ``sections`` (e.g.
-        ``mode="icp"`` or ``loop={"enabled": False}``) replacing its fields section by
-        section; :class:`LocalizationConfigError` for an unknown name."""
-        from localization.presets import preset
+        ``"biased_odometer"``, ``"commanded_motion"``; case-insensitive), with ``sections``
+        replacing its fields section by section (see :meth:`updated`);
+        :class:`LocalizationConfigError` for an unknown name or a bad override."""
+        return cls(**PROFILES[resolve(name)]).updated(**sections)
 
-        return preset(name, **sections)
+    def updated(self, **sections: Any) -> LocalizerConfig:
+        """A copy with each section's given fields replaced, e.g.
+        ``cfg.updated(mode="icp", loop={"enabled": False})`` (``mode`` replaced whole);
+        :class:`LocalizationConfigError` for an unknown section or a bad value."""
+        if not sections:
+            return self
+        data = self.model_dump()
+        for name, fields in sections.items():
+            if name == "mode":
+                data["mode"] = fields
+                continue
+            if name not in data or not isinstance(data[name], dict):
+                raise LocalizationConfigError(f"no LocalizerConfig section {name!r}")
+            if not isinstance(fields, dict):
+                raise LocalizationConfigError(f"section {name!r} must be a dict, got {fields!r}")
+            data[name] = {**data[name], **fields}
+        return LocalizerConfig(**data)

@@ -14,15 +14,14 @@ gtsam, so a config can be built where the pose graph is not installed):
   robot (the simulator's ``actuation_only``: errors up to 0.23 m / 0.31 rad a step).
 
 The tables that measured each choice are in ``docs/results/localization.md`` (section
-named after the setting). ``LocalizerConfig.preset(name)`` is the entry point.
+named after the setting). ``LocalizerConfig.preset(name)`` builds one; this module holds
+data only, so that the config imports it and nothing imports back.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
-from localization.config import LocalizerConfig
 from localization.errors import LocalizationConfigError
 
 #: Planar backend shared by the profiles: the correlative search as a second start, the
@@ -129,52 +128,41 @@ EXACT_PRIOR_SETTING: dict[str, float] = {
 EXACT_PARTIAL_INFO = 400.0
 
 
-def exact() -> LocalizerConfig:
-    """Perfect odometry: the scan cannot improve on it, so it may only agree."""
-    return LocalizerConfig(
-        icp={"backend": "planar"},
-        planar={**PLANAR_SETTING, "partial_info": EXACT_PARTIAL_INFO},
-        calibration={"enabled": False},
-        noise=EXACT_PRIOR_SETTING,
-        loop={"enabled": False},
-    )
-
-
-def biased_odometer() -> LocalizerConfig:
-    """A pose sensor with a per-step bias: online calibration, persistent map, walls."""
-    return LocalizerConfig(
-        icp={"backend": "planar"},
-        cloud=SEED_NOISY_CLOUD_SETTING,
-        planar={**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING, **SEED_NOISY_WALL_SETTING},
-        calibration={"enabled": True, **SEED_NOISY_CALIBRATION_SETTING},
-        graph={"drift_scale": SEED_NOISY_DRIFT_SCALE, **GRAPH_SETTING},
-        noise=SEED_NOISY_PRIOR_SETTING,
-    )
-
-
-def commanded_motion() -> LocalizerConfig:
-    """Bare commands under actuation noise: wide prior, no calibration (it hurt here),
-    partial / submap / restarted closures, chain test, heading scale, turn check."""
-    return LocalizerConfig(
-        icp={"backend": "planar"},
-        planar={**PLANAR_SETTING, **ACTUATION_TURN_SETTING},
-        calibration={"enabled": False},
-        graph={
+#: Every profile by name: the :class:`~localization.config.LocalizerConfig` sections it sets
+#: (the rest keep the library defaults). Build one with ``LocalizerConfig.preset(name)``.
+PROFILES: dict[str, dict[str, dict[str, Any]]] = {
+    # perfect odometry: the scan cannot improve on it, so it may only agree
+    "exact": {
+        "icp": {"backend": "planar"},
+        "planar": {**PLANAR_SETTING, "partial_info": EXACT_PARTIAL_INFO},
+        "calibration": {"enabled": False},
+        "noise": EXACT_PRIOR_SETTING,
+        "loop": {"enabled": False},
+    },
+    # a pose sensor with a per-step bias: online calibration, persistent map, walls
+    "biased_odometer": {
+        "icp": {"backend": "planar"},
+        "cloud": SEED_NOISY_CLOUD_SETTING,
+        "planar": {**PLANAR_SETTING, **SEED_NOISY_MAP_SETTING, **SEED_NOISY_WALL_SETTING},
+        "calibration": {"enabled": True, **SEED_NOISY_CALIBRATION_SETTING},
+        "graph": {"drift_scale": SEED_NOISY_DRIFT_SCALE, **GRAPH_SETTING},
+        "noise": SEED_NOISY_PRIOR_SETTING,
+    },
+    # bare commands under actuation noise: wide prior, no calibration (it hurt here),
+    # partial / submap / restarted closures, chain test, heading scale, turn check
+    "commanded_motion": {
+        "icp": {"backend": "planar"},
+        "planar": {**PLANAR_SETTING, **ACTUATION_TURN_SETTING},
+        "calibration": {"enabled": False},
+        "graph": {
             "drift_scale": PLANAR_DRIFT_SCALE,
             **GRAPH_SETTING,
             **ACTUATION_PARKED_SETTING,
             **ACTUATION_HEADING_SETTING,
         },
-        loop={**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING, **ACTUATION_RESTART_SETTING},
-        noise=ACTUATION_PRIOR_SETTING,
-    )
-
-
-#: Every profile by name.
-PRESETS: dict[str, Callable[[], LocalizerConfig]] = {
-    "exact": exact,
-    "biased_odometer": biased_odometer,
-    "commanded_motion": commanded_motion,
+        "loop": {**ACTUATION_LOOP_SETTING, **ACTUATION_SUBMAP_SETTING, **ACTUATION_RESTART_SETTING},
+        "noise": ACTUATION_PRIOR_SETTING,
+    },
 }
 
 #: The profile matching each of the simulator's noise presets (``semreg.sim.noise.PRESETS``).
@@ -185,34 +173,14 @@ SIM_NOISE_SENSOR: dict[str, str] = {
 }
 
 
-def preset(name: str, **sections: Any) -> LocalizerConfig:
-    """Profile ``name`` (case-insensitive, ``-`` = ``_``) with ``sections`` replacing its
-    fields section by section (``mode`` may be given too); raises
-    :class:`LocalizationConfigError` for an unknown name or a bad override."""
+def resolve(name: str) -> str:
+    """The profile key of ``name`` (case-insensitive, ``-`` = ``_``); raises
+    :class:`LocalizationConfigError` for an unknown name."""
     if not isinstance(name, str):
         raise LocalizationConfigError(f"preset name must be a str, got {name!r}")
     key = name.strip().lower().replace("-", "_")
-    if key not in PRESETS:
+    if key not in PROFILES:
         raise LocalizationConfigError(
-            f"unknown localization preset {name!r}; expected one of {sorted(PRESETS)}"
+            f"unknown localization preset {name!r}; expected one of {sorted(PROFILES)}"
         )
-    base = PRESETS[key]()
-    if not sections:
-        return base
-    return with_sections(base, sections)
-
-
-def with_sections(config: LocalizerConfig, sections: dict[str, Any]) -> LocalizerConfig:
-    """``config`` with each section's given fields replaced (``mode`` replaced whole);
-    :class:`LocalizationConfigError` for an unknown section or a bad value."""
-    data = config.model_dump()
-    for name, fields in sections.items():
-        if name == "mode":
-            data["mode"] = fields
-            continue
-        if name not in data or not isinstance(data[name], dict):
-            raise LocalizationConfigError(f"no LocalizerConfig section {name!r}")
-        if not isinstance(fields, dict):
-            raise LocalizationConfigError(f"section {name!r} must be a dict, got {fields!r}")
-        data[name] = {**data[name], **fields}
-    return LocalizerConfig(**data)
+    return key

@@ -208,12 +208,12 @@ class LocalizationConfig(_Section):
     def _sensor(cls, data: Any) -> Any:
         if not isinstance(data, dict) or data.get("sensor") is None:
             return data
-        from localization.presets import PRESETS
+        from localization.presets import PROFILES
 
         name = data["sensor"]
         key = name.strip().lower().replace("-", "_") if isinstance(name, str) else name
-        if key not in PRESETS:
-            raise ValueError(f"unknown sensor {name!r}; expected one of {sorted(PRESETS)}")
+        if key not in PROFILES:
+            raise ValueError(f"unknown sensor {name!r}; expected one of {sorted(PROFILES)}")
         options = data.get("options")
         if options is None or options == _default_localization_options():
             options = {}

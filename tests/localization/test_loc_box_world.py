@@ -14,7 +14,6 @@ import pytest
 
 from localization import CameraModel, Localizer, LocalizerConfig
 from localization.geometry import se2_between, se2_compose, wrap_angle
-from localization.presets import preset
 from localization.synthetic import BoxWorld, biased_odometry, box_world_loop, commanded_delta
 from localization.trajectory import ate
 
@@ -71,7 +70,7 @@ def _localize(cfg: LocalizerConfig, ep: _Loop) -> Localizer:
 
 @pytest.fixture(scope="module")
 def graphs(loops: dict[str, _Loop]) -> dict[str, Localizer]:
-    return {name: _localize(preset(name), ep) for name, ep in loops.items()}
+    return {name: _localize(LocalizerConfig.preset(name), ep) for name, ep in loops.items()}
 
 
 @pytest.mark.parametrize("name", ["exact", "biased_odometer", "commanded_motion"])
@@ -80,7 +79,9 @@ def test_each_profile_recovers_the_truth_within_its_odometrys_error(
 ) -> None:
     ep = loops[name]
     graph = ate(graphs[name].trajectory(), ep.poses).rmse
-    reckoning = ate(_localize(preset(name, mode="odometry"), ep).trajectory(), ep.poses).rmse
+    reckoning = ate(
+        _localize(LocalizerConfig.preset(name, mode="odometry"), ep).trajectory(), ep.poses
+    ).rmse
     if name == "exact":
         assert graph <= reckoning + 1e-3  # m: the scan may only agree with a perfect report
     else:

@@ -12,40 +12,42 @@ import pytest
 
 from localization import CameraModel, LocalizationConfigError, LocalizerConfig
 from localization.geometry import se2_between
-from localization.presets import PRESETS, SIM_NOISE_SENSOR, preset
+from localization.presets import PROFILES, SIM_NOISE_SENSOR
 from localization.synthetic import BoxWorld, box_world_loop
 
 
-@pytest.mark.parametrize("name", sorted(PRESETS))
+@pytest.mark.parametrize("name", sorted(PROFILES))
 def test_every_profile_is_a_complete_valid_config(name: str) -> None:
     cfg = LocalizerConfig.preset(name)
     assert isinstance(cfg, LocalizerConfig)
-    assert cfg == preset(name) == LocalizerConfig(**cfg.model_dump())
+    assert cfg == LocalizerConfig(**cfg.model_dump())
     assert cfg.cloud.depth_block >= 1
     assert cfg.icp.backend == "planar"
 
 
 def test_names_resolve_case_insensitively_and_unknown_names_raise() -> None:
-    assert preset("Biased-Odometer") == preset("biased_odometer")
+    assert LocalizerConfig.preset("Biased-Odometer") == LocalizerConfig.preset("biased_odometer")
     with pytest.raises(LocalizationConfigError, match="unknown localization preset"):
-        preset("lidar")
+        LocalizerConfig.preset("lidar")
     with pytest.raises(LocalizationConfigError):
-        preset(3)  # type: ignore[arg-type]
+        LocalizerConfig.preset(3)  # type: ignore[arg-type]
 
 
 def test_overrides_replace_only_the_named_fields() -> None:
-    base = preset("commanded_motion")
-    cfg = preset("commanded_motion", mode="icp", loop={"enabled": False})
+    base = LocalizerConfig.preset("commanded_motion")
+    cfg = LocalizerConfig.preset("commanded_motion", mode="icp", loop={"enabled": False})
     assert cfg.mode.value == "icp" and not cfg.loop.enabled
     assert cfg.loop.submap == base.loop.submap and cfg.graph == base.graph
     with pytest.raises(LocalizationConfigError):
-        preset("exact", lidar={"x": 1})
+        LocalizerConfig.preset("exact", lidar={"x": 1})
     with pytest.raises(LocalizationConfigError):
-        preset("exact", noise={"prior_xy": "wide"})
+        LocalizerConfig.preset("exact", noise={"prior_xy": "wide"})
 
 
 def test_the_profiles_differ_where_their_sensors_do() -> None:
-    exact, biased, commanded = (preset(n) for n in ("exact", "biased_odometer", "commanded_motion"))
+    exact, biased, commanded = (
+        LocalizerConfig.preset(n) for n in ("exact", "biased_odometer", "commanded_motion")
+    )
     # the biased odometer's depth comes in Redwood 2 x 2 blocks; a calibration learns its bias
     assert biased.cloud.depth_block == 2 and biased.calibration.enabled
     assert not commanded.calibration.enabled and not exact.calibration.enabled
@@ -58,12 +60,12 @@ def test_every_simulator_noise_preset_has_a_profile() -> None:
     from semreg.sim.noise import PRESETS as NOISE_PRESETS
 
     assert set(SIM_NOISE_SENSOR) == set(NOISE_PRESETS)
-    assert set(SIM_NOISE_SENSOR.values()) <= set(PRESETS)
+    assert set(SIM_NOISE_SENSOR.values()) <= set(PROFILES)
 
 
 def test_importing_the_presets_does_not_import_gtsam() -> None:
     code = (
-        "import sys, localization.presets as p; p.preset('biased_odometer'); "
+        "import sys; from localization import LocalizerConfig; LocalizerConfig.preset('exact'); "
         "sys.exit(int('gtsam' in sys.modules))"
     )
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
@@ -103,8 +105,8 @@ def _run(cfg: LocalizerConfig, ep: _ExactLoop) -> tuple[float, list[str]]:
 
 def test_exact_pose_graph_is_no_worse_than_the_perfect_odometry(exact_loop: _ExactLoop) -> None:
     pytest.importorskip("gtsam")
-    graph_ate, fallbacks = _run(preset("exact"), exact_loop)
-    reckoning_ate, _ = _run(preset("exact", mode="odometry"), exact_loop)
+    graph_ate, fallbacks = _run(LocalizerConfig.preset("exact"), exact_loop)
+    reckoning_ate, _ = _run(LocalizerConfig.preset("exact", mode="odometry"), exact_loop)
     assert reckoning_ate < 1e-9
     assert graph_ate <= reckoning_ate + 1e-3  # m: a millimetre over a 10 m loop
     # what is left is geometry the scan cannot constrain, never a disagreement with the prior
@@ -113,10 +115,12 @@ def test_exact_pose_graph_is_no_worse_than_the_perfect_odometry(exact_loop: _Exa
 
 def test_exact_reports_fewer_degenerate_steps_than_a_loose_prior(exact_loop: _ExactLoop) -> None:
     pytest.importorskip("gtsam")
-    _, exact = _run(preset("exact"), exact_loop)
-    loose = preset("exact", noise=LocalizerConfig().noise.model_dump(), planar={"partial_info": 0})
+    _, exact = _run(LocalizerConfig.preset("exact"), exact_loop)
+    loose = LocalizerConfig.preset(
+        "exact", noise=LocalizerConfig().noise.model_dump(), planar={"partial_info": 0}
+    )
     _, other = _run(loose, exact_loop)
-    tight_no_floor = preset("exact", planar={"partial_info": 0})
+    tight_no_floor = LocalizerConfig.preset("exact", planar={"partial_info": 0})
     _, unfloored = _run(tight_no_floor, exact_loop)
     # without the floor a perfect prior makes every step look degenerate
     assert len(unfloored) == len(exact_loop.depths) - 1
