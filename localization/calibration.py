@@ -47,7 +47,7 @@ steps (30–60 steps of a run) get no correction at all unless a stored calibrat
 (``initial_offsets``) covers them, and they keep the uncalibrated prior's σ unless the
 stored calibration also gives its σ (``initial_sigma``). An odometer's systematic error and
 its random spread are properties of the robot, so what one run learnt is a valid start for
-the next (docs/localization.md); the online estimate replaces both once it has its samples.
+the next (docs/results/localization.md); the online estimate replaces both once it has its samples.
 """
 
 from __future__ import annotations

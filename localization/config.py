@@ -162,7 +162,8 @@ def _planar_params(planar: PlanarConfig) -> PlanarParams:
 class CalibrationConfig(_Section):
     """Online odometer calibration (see :class:`localization.calibration.CalibrationParams`);
     off by default — enable it for an odometer with a systematic error (the seed's noisy
-    pose sensor); under bare commanded motion it was measured to hurt (docs/localization.md).
+    pose sensor); under bare commanded motion it was measured to hurt
+    (docs/results/localization.md).
     ``initial_offsets``: a stored calibration, the ``class_offsets`` of an earlier run
     (:attr:`localization.calibration.OdometerCalibration.class_offsets`), applied until the
     online estimate exists; ``initial_sigma``: its prior's ``(σ_xy, σ_θ)``
@@ -224,7 +225,7 @@ class GraphConfig(_Section):
     factors keep their own covariance, and so do steps on the reported motion's prior,
     whose errors run at 1.45 σ rms): in an ``actuation_only`` house the planar steps'
     heading σ was ten times their measured error, and a false closure within that claimed
-    drift passed every check (docs/localization.md)."""
+    drift passed every check (docs/results/localization.md)."""
 
     prior_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
     relinearize_threshold: float = 0.01
@@ -284,7 +285,7 @@ class LoopConfig(_Section):
     chain_guess: bool = True
     # χ²(3) at 95 %, not the graph's 99 %: the closure covariance (sigma_xy, sigma_theta) is
     # far wider than verified closures' errors, and at 99 % a false closure survived a
-    # 30 %-outlier run (docs/localization.md)
+    # 30 %-outlier run (docs/results/localization.md)
     gnc_inlier_chi2: float = Field(default=CHI2_3DOF_95, gt=0)
     gnc_every: int = 30
 

@@ -446,7 +446,7 @@ class KeyframeStore:
         # A guess off by a few tenths of a radian can converge to a neighbouring minimum
         # where part of the scan still matches (fitness 0.6-0.8 at rmse < 3 mm, 0.5 m from
         # the truth), where a start on the other side of the truth reaches fitness 1
-        # (house 4006, docs/localization.md). Fitness is at most 1, so a fit within the
+        # (house 4006, docs/results/localization.md). Fitness is at most 1, so a fit within the
         # margin of it cannot be beaten and is not retried.
         p = self.params
         need = res.fitness + p.restart_margin

@@ -377,7 +377,7 @@ class Localizer:
     def _heading_scaled(self, cov: FloatArray, source: str) -> FloatArray:
         f = self.config.graph.step_heading_scale
         # the reported motion's heading σ is not too wide: its errors run at 1.5 σ rms, a
-        # slip at 3 σ (docs/localization.md, house 4017), where scan-matched steps run at
+        # slip at 3 σ (docs/results/localization.md, house 4017), where scan-matched steps run at
         # 0.26-0.40 σ
         if f == 1.0 or source == SOURCE_PRIOR:
             return cov
@@ -449,7 +449,7 @@ class Localizer:
         ]
         # a false closure can bend the estimate until the revisit's true closures are neither
         # candidates nor registered from its guess; the odometry chain is independent of
-        # every closure (docs/localization.md, house 3009)
+        # every closure (docs/results/localization.md, house 3009)
         chain = self._graph.odometry_chain() if self.config.loop.chain_guess else None
         if chain is not None:
             seen = {j for j, _ in cands}

@@ -32,7 +32,7 @@ removed, parked ones inside it re-admitted — but only a parked closure that an
 confirms through a short cycle (at most ``parked_cycle_steps`` odometry steps, gated at
 ``parked_confirm_chi2``), because across
 a long stretch almost any pair is "consistent" and a few uncorroborated false closures would
-outvote the two or three true ones of a sparse graph (measured, docs/localization.md).
+outvote the two or three true ones of a sparse graph (measured, docs/results/localization.md).
 With ``parked_chain_chi2`` a parked closure far from the odometry chain itself takes no part
 (two false ones can confirm each other through a short cycle).
 

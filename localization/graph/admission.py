@@ -145,7 +145,7 @@ class ClosureAdmission(IsamGraph):
     ) -> LoopClosureDecision:
         # Online gates are greedy: a false closure accepted early bends the estimate, and the
         # true closures that arrive later then fail the χ² gate against it. Keeping them lets
-        # the batch consistency check choose between the two groups (docs/localization.md).
+        # the batch consistency check choose between the two groups (docs/results/localization.md).
         if self.max_parked == 0 or self.pcm_chi2 is None:
             return LoopClosureDecision(False, reason, d2, k, None)
         self._trim_pool(self.max_parked - 1)

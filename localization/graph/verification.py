@@ -145,7 +145,7 @@ class PoseGraph(ClosureAdmission):
             # A parked closure was turned away once; it comes back only when another closure
             # confirms it through a short cycle. Across a long odometry stretch almost any
             # pair is "consistent", and uncorroborated false closures would outvote the true
-            # closures of a sparse graph (docs/localization.md).
+            # closures of a sparse graph (docs/results/localization.md).
             lo = np.array([min(r.i, r.j) for r in recs])
             hi = np.array([max(r.i, r.j) for r in recs])
             common = np.clip(
@@ -158,7 +158,7 @@ class PoseGraph(ClosureAdmission):
             if self.parked_chain_chi2 is not None and is_parked.any():
                 # a parked closure far from the odometry chain itself neither returns nor
                 # confirms another: two false ones can agree through a short cycle and outvote
-                # a true closure that passed the gate (docs/localization.md, house 8000)
+                # a true closure that passed the gate (docs/results/localization.md, house 8000)
                 parked_recs = recs[len(active) :]
                 pooled[is_parked] = self._chain_d2(parked_recs) <= self.parked_chain_chi2
             confirm = (d2 <= self.parked_confirm_chi2) & short & pooled[None, :]

@@ -1,6 +1,6 @@
 """Planar point-to-line scan-to-map odometry: the second registration backend.
 
-Why it exists (measured, docs/localization.md): KISS-ICP's point-to-point registration on
+Why it exists (measured, docs/results/localization.md): KISS-ICP's point-to-point registration on
 voxel-sampled depth is biased by the sampling pattern — with exact depth and an exact motion
 prior it still drifts 1 cm / 6 mrad per step in the simulator's houses (ATE 0.11–0.21 m over
 500 steps) — and it does not recover from the prior errors of bare commanded actions under
