@@ -165,17 +165,13 @@ class MapConfig(_Section):
 
 
 def _default_localization_options() -> dict[str, dict[str, Any]]:
-    # "planar" is localization.presets.PLANAR_SETTING, spelt out so that importing the config
-    # does not import localization (the mapper imports it only when it localises); a test
-    # keeps the two equal
+    # imported here, not at the top: the presets are data only and import no gtsam, but the
+    # config module itself should not load localization until a config is built
+    from localization.presets import PLANAR_SETTING
+
     return {
         "icp": {"backend": "planar"},
-        "planar": {
-            "correlative": True,
-            "min_fitness": 0.2,
-            "prior_start": True,
-            "ambiguity_ratio": 1.0,
-        },
+        "planar": dict(PLANAR_SETTING),
         "calibration": {"enabled": True},
     }
 

@@ -67,7 +67,6 @@ def test_enum_resolve_and_bad_json(tmp_path: Path) -> None:
 
 
 def test_default_localization_is_the_planar_setting_of_localization() -> None:
-    # semreg spells the setting out so that importing the config does not import gtsam
     from localization import LocalizerConfig
     from localization.presets import PLANAR_SETTING
 
