@@ -168,21 +168,6 @@ def _false_closure(
     return j, true_rel + np.array([1.0, 0.0, 0.0])
 
 
-def _with_mode(config: LocalizerConfig, mode: str) -> LocalizerConfig:
-    return LocalizerConfig(**{**config.model_dump(), "mode": mode})
-
-
-def _with_section(config: LocalizerConfig, section: str, values: dict[str, Any]) -> LocalizerConfig:
-    """``config`` with ``values`` over the fields of its ``section``."""
-    d = config.model_dump()
-    d[section] = {**d[section], **values}
-    return LocalizerConfig(**d)
-
-
-def _with_backend(config: LocalizerConfig, backend: str) -> LocalizerConfig:
-    return _with_section(config, "icp", {"backend": backend})
-
-
 def _run_odometry(
     config: LocalizerConfig, rec: Recording
 ) -> tuple[OdometryBackend, list[OdometryStep]]:
@@ -217,7 +202,7 @@ def run_episode(
         elif comparator is not None and comparator.icp.backend == backend:
             cfg_b = comparator
         else:
-            cfg_b = _with_backend(config, backend)
+            cfg_b = config.updated(icp={"backend": backend})
         runs[backend] = _run_odometry(cfg_b, rec)[1]
         trajs[f"icp_{backend}"] = se2_integrate(
             gt[0], np.array([s.delta for s in runs[backend][1:]])
@@ -225,7 +210,7 @@ def run_episode(
     steps = runs[config.icp.backend]
     fallbacks = sum(s.fallback is not None for s in steps[1:])
     for mode in ("pose_graph",) if graph_only else ("filter", "pose_graph"):
-        loc = Localizer(_with_mode(config, mode), rec.camera, gt[0])
+        loc = Localizer(config.updated(mode=mode), rec.camera, gt[0])
         for k in range(n):
             loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
         if mode == "pose_graph":
@@ -247,7 +232,7 @@ def run_episode(
                 np.arange(min_gap, n), size=min(n_false, n - min_gap), replace=False
             ).tolist()
         )
-        loc = Localizer(_with_mode(config, "pose_graph"), rec.camera, gt[0])
+        loc = Localizer(config.updated(mode="pose_graph"), rec.camera, gt[0])
         false_ids: list[int] = []
         for k in range(n):
             loc.step_odometry(steps[k], rec.odometry[k] if k else np.zeros(3))
@@ -672,7 +657,7 @@ def with_stored_calibration(
     stored = stored_calibration(config, preset, steps, image_size)
     if stored is None:
         return config
-    return _with_section(config, "calibration", stored.overrides())
+    return config.updated(calibration=stored.overrides())
 
 
 #: The KISS-ICP comparator's calibration: the library's online calibration only, without the
@@ -694,12 +679,12 @@ def comparator_config(config: LocalizerConfig, preset: str) -> LocalizerConfig:
     tuned for the planar step does not change the comparator (issue's (b)), and
     :data:`KISS_COMPARATOR_CALIBRATION` over its ``calibration`` section."""
     other = "kiss" if config.icp.backend != "kiss" else "planar"
-    cfg = _with_backend(config, other)
+    cfg = config.updated(icp={"backend": other})
     if other != "kiss":
         return cfg
-    cfg = _with_section(cfg, "calibration", KISS_COMPARATOR_CALIBRATION)
+    cfg = cfg.updated(calibration=KISS_COMPARATOR_CALIBRATION)
     noise = KISS_COMPARATOR_NOISE.get(preset)
-    return _with_section(cfg, "noise", noise) if noise else cfg
+    return cfg.updated(noise=noise) if noise else cfg
 
 
 def earlier_settings(config: LocalizerConfig) -> LocalizerConfig:

@@ -164,7 +164,8 @@ def test_the_experiment_runs_kiss_icp_with_the_comparator_setting(
     # a comparator setting far from the graph's, so a run that ignored it would differ
     def odd(config: LocalizerConfig, preset: str) -> LocalizerConfig:
         return exp.with_overrides(
-            exp._with_backend(config, "kiss"), ["icp.voxel_size=0.3", "icp.heading_offsets=[]"]
+            config.updated(icp={"backend": "kiss"}),
+            ["icp.voxel_size=0.3", "icp.heading_offsets=[]"],
         )
 
     monkeypatch.setattr(exp, "comparator_config", odd)
@@ -174,7 +175,7 @@ def test_the_experiment_runs_kiss_icp_with_the_comparator_setting(
     rec = exp.record_episode("seed_noisy", 0, 25, 32)
     for cfg, same in (
         (odd(exp.default_experiment_config(), "seed_noisy"), True),
-        (exp._with_backend(exp.default_experiment_config(), "kiss"), False),
+        (exp.default_experiment_config().updated(icp={"backend": "kiss"}), False),
     ):
         kiss = se2_integrate(rec.poses[0], np.array([s.delta for s in _odometry(cfg, rec)[1:]]))
         assert (ate(kiss, rec.poses).rmse == res.episodes[0].ate["icp_kiss"]) == same
@@ -248,12 +249,11 @@ def _commanded_motion_house(house: int) -> tuple[Recording, LocalizerConfig]:
     experiment's setting for it (the ``commanded_motion`` profile) in ``pose_graph`` mode."""
     pytest.importorskip("semreg.sim")
     from evaluation.experiments.localization_ate import (
-        _with_mode,
         default_experiment_config,
         record_episode,
     )
 
-    config = _with_mode(default_experiment_config("actuation_only"), "pose_graph")
+    config = default_experiment_config("actuation_only").updated(mode="pose_graph")
     return record_episode("actuation_only", house, 500, 128), config
 
 
@@ -408,9 +408,9 @@ def test_the_experiment_starts_the_calibration_from_a_calibration_run(
     act = exp.default_experiment_config("actuation_only")
     assert exp.with_stored_calibration(act, "actuation_only", 100, 48) is act
     assert exp.with_stored_calibration(warm, "seed_noisy", 100, 48) is warm
-    given_sigma = exp._with_section(cfg, "calibration", {"initial_sigma": [0.004, 0.002]})
+    given_sigma = cfg.updated(calibration={"initial_sigma": [0.004, 0.002]})
     assert exp.with_stored_calibration(given_sigma, "seed_noisy", 100, 48) is given_sigma
-    kiss = exp._with_backend(cfg, "kiss")  # measured worse with it: left alone
+    kiss = cfg.updated(icp={"backend": "kiss"})  # measured worse with it: left alone
     assert exp.with_stored_calibration(kiss, "seed_noisy", 100, 48) is kiss
     assert runs == []
     # the run records the offsets (part of the resume fingerprint); the comparator gets them
