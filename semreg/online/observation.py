@@ -58,6 +58,10 @@ def _vec3(value: Any, key: str) -> NDArray[np.float64]:
     return check_vec3(value, f"observation[{key!r}]", PipelineError)
 
 
+#: Decimals (metres, radians) the reported odometry is rounded to at the pipeline boundary.
+ODOMETRY_DECIMALS = 9
+
+
 def validate_observation(
     obs: Mapping[str, Any],
     expected_shape: tuple[int, int] | None = None,
@@ -116,7 +120,11 @@ def validate_observation(
         action = action.strip().lower()
 
     if obs.get("odometry") is not None:
-        odometry = _vec3(obs["odometry"], "odometry")
+        # Rounded to 1e-9 (m, rad), far below any odometer's resolution: the same motion
+        # written as poses and differenced back (a ROS bag's odometry) then gives the same
+        # input bit for bit, instead of a 1e-15 difference that the pose graph's gates can
+        # grow into millimetres.
+        odometry = np.round(_vec3(obs["odometry"], "odometry"), ODOMETRY_DECIMALS)
         reported = True
     else:
         delta = COMMANDED_DELTAS[action] if action is not None else (0.0, 0.0, 0.0)

@@ -77,3 +77,21 @@ def test_size_change_mid_stream_and_missing_pose_raise() -> None:
         validate_observation(_obs(), require_pose=True)
     with pytest.raises(PipelineError, match="dict"):
         validate_observation([1, 2, 3])  # type: ignore[arg-type]
+
+
+def test_odometry_written_as_poses_and_differenced_back_is_the_same_input() -> None:
+    # A bag stores odometry as poses; differencing them back is off by ~1e-15.
+    from semreg.geometry import se2_between, se2_compose
+
+    rng = np.random.default_rng(3)
+    pose = np.array([12.3, -4.5, 0.7])
+    for _ in range(200):
+        step = np.array([0.25, 0.0, 0.0]) + rng.normal(scale=[0.01, 0.01, 0.02])
+        nxt = se2_compose(pose, step)
+        back = se2_between(pose, nxt)
+        assert np.abs(back - step).max() < 1e-12
+        a = validate_observation(_obs(odometry=step)).odometry
+        b = validate_observation(_obs(odometry=back)).odometry
+        np.testing.assert_array_equal(a, b)
+        assert np.abs(a - step).max() <= 5e-10
+        pose = nxt
