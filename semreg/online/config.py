@@ -95,7 +95,7 @@ class EgoMapperKind(_ResolvableEnum):
 
 #: The ego mapper the pipeline, the episode runner, the demo and ``semreg map`` use unless
 #: told otherwise: the best measured one (docs/results/mapper.md, online comparison).
-DEFAULT_EGO_KIND = EgoMapperKind.PROJECTION_SOFT
+DEFAULT_EGO_KIND = EgoMapperKind.NEURAL
 
 
 class _Section(BaseModel):
