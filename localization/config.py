@@ -216,6 +216,29 @@ class NoiseConfig(_Section):
     icp_xy: float = 0.02
     icp_theta: float = 0.015
 
+    def _check_values(self) -> None:
+        # the σ checks live in MotionNoise; run them at construction, not at Localizer()
+        from localization.odometry import MotionNoise
+
+        MotionNoise(**self.model_dump())
+
+
+#: Largest commanded step of the action space: ``forward`` 0.25 m, ``left``/``right`` 10°.
+COMMANDED_STEP = (0.25, 0.17453292519943295)
+
+
+class LimitsConfig(_Section):
+    """Per-step plausibility bound on the reported odometry, checked before any state changes
+    (a step beyond it raises :class:`~localization.errors.PoseError` in constant time).
+
+    Derived from the motion model: the largest commanded step (0.25 m, 10°) plus the worst
+    per-step error of the noisiest profile (``commanded_motion``: up to 0.23 m / 0.31 rad),
+    about 0.48 m / 0.49 rad, times two for margin: 1.0 m and 1.0 rad. A stream whose frames
+    are farther apart (a bag replayed at a low rate) raises both fields."""
+
+    max_step_m: float = Field(default=1.0, gt=0.0, allow_inf_nan=False)
+    max_step_rad: float = Field(default=1.0, gt=0.0, allow_inf_nan=False)
+
 
 class GraphConfig(_Section):
     """iSAM2 and loop-closure gating (see :class:`localization.graph.PoseGraph`; ``max_parked``
@@ -320,6 +343,7 @@ class LocalizerConfig(_Section):
     calibration: CalibrationConfig = CalibrationConfig()
     health: HealthConfig = HealthConfig()
     noise: NoiseConfig = NoiseConfig()
+    limits: LimitsConfig = LimitsConfig()
     graph: GraphConfig = GraphConfig()
     loop: LoopConfig = LoopConfig()
     filter: FilterConfig = FilterConfig()

@@ -40,6 +40,10 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
             os.unlink(tmp)
 
 
+#: Largest vertex id accepted: gtsam stores keys as 64-bit integers, and a larger id made
+#: its reader raise a bare ``RuntimeError`` instead of a format error.
+MAX_VERTEX_ID = 2**63 - 1
+
 # (tag → (number of tokens including the tag, indices of integer ids, info diagonal indices))
 _TAGS: dict[str, tuple[int, tuple[int, ...], tuple[int, ...]]] = {
     "VERTEX_SE2": (5, (1,), ()),
@@ -103,6 +107,10 @@ def validate_pose_graph_file(path: str | os.PathLike[str]) -> GraphFileSummary:
             raise LocalizationFormatError(f"{path}:{n}: non-finite value in {tag}")
         if any(k < 0 for k in keys):
             raise LocalizationFormatError(f"{path}:{n}: negative id in {tag}")
+        if any(k > MAX_VERTEX_ID for k in keys):
+            raise LocalizationFormatError(
+                f"{path}:{n}: id in {tag} beyond {MAX_VERTEX_ID} (gtsam keys are 64-bit)"
+            )
         if diag and not _info_ok(tag, tok):
             raise LocalizationFormatError(f"{path}:{n}: non-positive information in {tag}")
         toro |= tag in ("VERTEX2", "EDGE2")

@@ -246,10 +246,10 @@ class Localizer:
                 the previous base frame (ignored at step 0).
 
         Raises :class:`~localization.errors.DepthError` (wrong shape, NaN/inf, no valid
-        return), :class:`~localization.errors.PoseError` (bad odometry) before any state
-        changes.
+        return), :class:`~localization.errors.PoseError` (bad odometry, or a step beyond
+        ``config.limits``) before any state changes.
         """
-        u = as_pose(odometry, "odometry").reshape(3)
+        u = self._check_motion(odometry)
         if depth is not None:
             d = as_depth(depth, self.camera)
             c = self.config.cloud
@@ -274,7 +274,7 @@ class Localizer:
         :class:`KissIcpOdometry` run replayed into several estimators). ``od`` must come from
         a :class:`KissIcpOdometry` with this camera; in ``odometry`` mode it is ignored.
         Raises :class:`~localization.errors.PoseError` on a malformed step."""
-        u = as_pose(odometry, "odometry").reshape(3)
+        u = self._check_motion(odometry)
         as_pose(od.delta, "od.delta")
         as_covariance(od.covariance, "od.covariance")
         pts = np.asarray(od.points)
@@ -289,6 +289,22 @@ class Localizer:
             res = self._consume(od, u, first)
         self._step += 1
         return res
+
+    def _check_motion(self, odometry: ArrayLike) -> FloatArray:
+        """The reported motion as (3,) float64; :class:`PoseError` when malformed, not finite
+        or beyond ``config.limits`` (ignored at step 0, whose motion is not used). Constant
+        time: a glitch is refused before it reaches the odometry or the graph."""
+        u = as_pose(odometry, "odometry").reshape(3)
+        if self._step == 0:
+            return u
+        lim = self.config.limits
+        dist, turn = math.hypot(float(u[0]), float(u[1])), abs(float(u[2]))
+        if dist > lim.max_step_m or turn > lim.max_step_rad:
+            raise PoseError(
+                f"odometry step ({dist:.3g} m, {turn:.3g} rad) is beyond the plausible "
+                f"{lim.max_step_m:g} m / {lim.max_step_rad:g} rad per step (config.limits)"
+            )
+        return u
 
     def _consume(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
         if self.mode is LocalizationMode.ICP:

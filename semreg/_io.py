@@ -10,6 +10,7 @@ import contextlib
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -62,3 +63,66 @@ def atomic_savez(path: str | os.PathLike[str], compress: bool = True, **arrays: 
                 np.savez_compressed(fh, **arrays)
             else:
                 np.savez(fh, **arrays)
+
+
+#: Largest array a loader reads from an ``.npz`` entry (bytes, decompressed): a header that
+#: declares more is refused before anything is allocated.
+MAX_ENTRY_BYTES = 4 * 1024**3
+
+
+def load_npz_checked(
+    path: str | os.PathLike[str], max_entry_bytes: int = MAX_ENTRY_BYTES
+) -> dict[str, np.ndarray]:
+    """Read every array of an ``.npz`` file without trusting it (``allow_pickle=False``).
+
+    Each entry's ``.npy`` header is read first and its declared shape and dtype are checked
+    against the entry's actual decompressed size and ``max_entry_bytes``, so a corrupt or
+    hostile header cannot make numpy allocate from its numbers. Object dtypes are refused.
+
+    Raises:
+        FormatError: unreadable, not a zip archive, a non-``.npy`` entry, an unreadable or
+            inconsistent header, a truncated or corrupt entry (CRC), or an entry too large.
+            The message names the file and the entry.
+    """
+    from semreg.errors import FormatError
+
+    p = Path(path)
+    out: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(p) as zf:
+            for info in zf.infolist():
+                name = info.filename
+                if not name.endswith(".npy"):
+                    raise FormatError(f"{p}: entry {name!r} is not an array")
+                if info.file_size > max_entry_bytes:
+                    raise FormatError(f"{p}: entry {name!r} is {info.file_size} bytes")
+                with zf.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    if version == (1, 0):
+                        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                    elif version in ((2, 0), (3, 0)):
+                        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+                    else:  # pragma: no cover - read_magic refuses other versions
+                        raise FormatError(f"{p}: entry {name!r} has .npy version {version}")
+                    if dtype.hasobject:
+                        raise FormatError(f"{p}: entry {name!r} holds Python objects")
+                    count = 1
+                    for n in shape:
+                        count *= int(n)
+                    if count * dtype.itemsize > info.file_size:
+                        raise FormatError(
+                            f"{p}: entry {name!r} declares {shape} {dtype} but holds "
+                            f"{info.file_size} bytes"
+                        )
+                    data = fh.read()
+                arr = np.frombuffer(data, dtype=dtype, count=count).reshape(
+                    shape, order="F" if fortran else "C"
+                )
+                out[name[: -len(".npy")]] = arr.copy()
+    except FormatError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
+        raise FormatError(f"cannot read {p}: {type(exc).__name__}: {exc}") from exc
+    except Exception as exc:  # zlib.error, struct.error, …: any other failure is a corrupt file
+        raise FormatError(f"{p} is corrupt: {type(exc).__name__}: {exc}") from exc
+    return out

@@ -56,11 +56,12 @@ def main() -> None:
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except typer.TyperException as exc:
-        # Usage errors (typer's bundled click): print the usage message, not a traceback.
-        show = getattr(exc, "show", None)
-        if show is None:
+        # Usage errors (typer's bundled click): one line naming the flag and the value, not
+        # the usage box or a traceback.
+        fmt = getattr(exc, "format_message", None)
+        if fmt is None:
             raise
-        show()
+        typer.secho(f"error: {' '.join(str(fmt()).split())}", err=True, fg=typer.colors.RED)
         sys.exit(int(getattr(exc, "exit_code", 2)))
 
 

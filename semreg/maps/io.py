@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -28,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from semreg._io import atomic_path, atomic_savez, atomic_write_bytes
+from semreg._io import atomic_path, atomic_savez, atomic_write_bytes, load_npz_checked
 from semreg.errors import FormatError, MapError, SemregError
 from semreg.geometry import GridFrame
 from semreg.labels import LABEL_COLORS, LABELS, NO_LABEL_COLOR
@@ -98,29 +97,30 @@ def load_map(
     from semreg.maps.global_map import GlobalRegionMap
 
     p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as data:
-            files = {k: data[k] for k in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise FormatError(f"cannot read map file {p}: {exc}") from exc
+    files = load_npz_checked(p)
     if "format_version" not in files or "meta" not in files:
         raise FormatError(f"{p} is not a semreg map file (no format_version/meta)")
-    try:
-        version = int(files["format_version"])
-    except (TypeError, ValueError) as exc:
-        raise FormatError(f"{p}: unreadable format_version") from exc
+    fv = files["format_version"]
+    if fv.shape != () or fv.dtype.kind not in "iu":
+        raise FormatError(
+            f"{p}: format_version must be an integer scalar, got {fv.dtype}{fv.shape}"
+        )
+    version = int(fv)
     if version not in (FORMAT_VERSION, DENSE_FORMAT_VERSION):
         raise FormatError(
             f"{p} has map format version {version}; this reader reads version "
             f"{FORMAT_VERSION} (sparse tiles) and converts version {DENSE_FORMAT_VERSION} "
             "(dense)"
         )
+    if files["meta"].shape != () or files["meta"].dtype.kind != "U":
+        raise FormatError(f"{p}: meta must be a JSON string scalar")
     try:
         meta = json.loads(str(files["meta"]))
     except json.JSONDecodeError as exc:
         raise FormatError(f"{p}: corrupt metadata") from exc
-    if meta.get("format") != FORMAT_NAME or meta.get("format_version") != version:
-        raise FormatError(f"{p} is not a {FORMAT_NAME} v{version} file")
+    _check_meta(p, meta, version)
+    if files.get("labels", np.array([], dtype="<U1")).dtype.kind not in "U":
+        raise FormatError(f"{p}: labels must be a string array")
     labels = tuple(str(v) for v in files.get("labels", np.array([])))
     if labels != tuple(meta.get("labels", ())):
         raise FormatError(f"{p}: label arrays disagree with the metadata")
@@ -167,7 +167,75 @@ def load_map(
         raise
     except (KeyError, TypeError, ValueError, SemregError) as exc:
         raise FormatError(f"{p}: inconsistent map file: {exc}") from exc
+    except Exception as exc:  # the schema was checked: anything left is a corrupt file too
+        raise FormatError(f"{p}: inconsistent map file: {type(exc).__name__}: {exc}") from exc
     return gmap
+
+
+#: Largest ``size`` (cells a side) a map file may declare: the 10 km sanity bound both ways
+#: at 5 cm cells. A dense (version 1) file's arrays must match it before anything is built.
+MAX_SIZE_CELLS = 400_001
+#: Largest step count a map file may declare.
+MAX_INTEGRATED = 10**9
+
+
+def _check_meta(p: Path, meta: Any, version: int) -> None:
+    """Validate the types and ranges of every ``meta`` field before anything is built;
+    :class:`FormatError` naming the file and the field otherwise."""
+    if not isinstance(meta, dict):
+        raise FormatError(f"{p}: meta must be a JSON object, got {type(meta).__name__}")
+
+    def bad(field: str, want: str) -> FormatError:
+        return FormatError(f"{p}: meta.{field} must be {want}, got {meta.get(field)!r}")
+
+    def is_int(v: Any, lo: int, hi: int) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi
+
+    def is_num(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+
+    def is_xy(v: Any) -> bool:
+        return isinstance(v, list) and len(v) == 2 and all(is_num(x) for x in v)
+
+    if meta.get("format") != FORMAT_NAME or meta.get("format_version") != version:
+        raise FormatError(f"{p} is not a {FORMAT_NAME} v{version} file")
+    size = meta.get("size")
+    if version == DENSE_FORMAT_VERSION and size is None:
+        raise bad("size", "an int for a dense file")
+    if size is not None and not is_int(size, 3, MAX_SIZE_CELLS):
+        raise bad("size", f"None or an int in [3, {MAX_SIZE_CELLS}]")
+    res: Any = meta.get("resolution")
+    if not is_num(res) or not 1e-4 <= res <= 100.0:
+        raise bad("resolution", "a number of metres in [1e-4, 100]")
+    anchor_key = "anchor" if version == FORMAT_VERSION else "origin"
+    for key in ("center", anchor_key):
+        if not is_xy(meta.get(key)):
+            raise bad(key, "two finite numbers")
+    if "tile_size" in meta and not is_int(meta["tile_size"], 8, 4096):
+        raise bad("tile_size", "an int in [8, 4096]")
+    labels = meta.get("labels")
+    if not isinstance(labels, list) or not all(isinstance(v, str) for v in labels):
+        raise bad("labels", "a list of strings")
+    if not is_int(meta.get("num_classes"), 2, 1024):
+        raise bad("num_classes", "an int in [2, 1024]")
+    if not is_int(meta.get("ego_size"), 1, 10_001):
+        raise bad("ego_size", "an int in [1, 10001]")
+    if not is_num(meta.get("explored_threshold")):
+        raise bad("explored_threshold", "a finite number")
+    fusion = meta.get("fusion")
+    if (
+        not isinstance(fusion, dict)
+        or not isinstance(fusion.get("name"), str)
+        or not isinstance(fusion.get("params"), dict)
+    ):
+        raise bad("fusion", "{name: str, params: {...}}")
+    occ = meta.get("occupancy")
+    if not isinstance(occ, dict) or not isinstance(occ.get("mode"), str):
+        raise bad("occupancy", "{mode: str, ...}")
+    if not isinstance(meta.get("keep_keyframes"), bool):
+        raise bad("keep_keyframes", "true or false")
+    if not is_int(meta.get("num_integrated"), 0, MAX_INTEGRATED):
+        raise bad("num_integrated", f"an int in [0, {MAX_INTEGRATED}]")
 
 
 def _is_state(key: str) -> bool:

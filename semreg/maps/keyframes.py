@@ -72,6 +72,10 @@ class Keyframe:
         return int(self.mask.nbytes + self.values.nbytes + extra + self.pose.nbytes)
 
 
+#: Largest keyframe id: ids are stored as int64 in map files.
+MAX_KEYFRAME_ID = 2**63 - 1
+
+
 def quantize(ego_map: NDArray[np.float32]) -> NDArray[np.float16]:
     """Round an ego map to the keyframe dtype and zero its unexplored cells (what a rebuild
     will see; the zeroed cells carry no weight in the warp either way)."""
@@ -141,8 +145,9 @@ class KeyframeStore:
         if isinstance(keyframe_id, bool) or not isinstance(keyframe_id, int | np.integer):
             raise MapError(f"keyframe_id must be an int, got {keyframe_id!r}")
         kid = int(keyframe_id)
-        if kid < 0:
-            raise MapError(f"keyframe_id must be >= 0, got {kid}")
+        # ids are saved as int64: a larger one would make the map unsavable later
+        if not 0 <= kid <= MAX_KEYFRAME_ID:
+            raise MapError(f"keyframe_id must be in [0, {MAX_KEYFRAME_ID}], got {kid}")
         if kid in self._frames:
             raise MapError(f"keyframe id {kid} is already stored")
         return kid

@@ -16,7 +16,8 @@ from typing import Annotated
 
 import typer
 
-from semreg.online.config import DEFAULT_EGO_KIND, FusionKind, LocalizationMode
+from semreg.errors import ConfigError
+from semreg.online.config import DEFAULT_EGO_KIND, EgoMapperKind, FusionKind, LocalizationMode
 
 app = typer.Typer(
     name="online",
@@ -27,6 +28,15 @@ app = typer.Typer(
 
 _FUSIONS = "|".join(m.value for m in FusionKind)
 _MODES = "|".join(m.value for m in LocalizationMode)
+
+
+def check_choice(flag: str, value: str, allowed: list[str]) -> None:
+    """Refuse ``value`` for ``flag`` unless it names one of ``allowed`` (case-insensitive,
+    ``-`` and ``_`` alike): :class:`ConfigError` whose one-line message names the flag, the
+    value and the allowed values (the root CLI prints it and exits with 2)."""
+    key = value.strip().lower().replace("-", "_")
+    if key not in allowed:
+        raise ConfigError(f"{flag} {value!r} is not allowed; expected one of {', '.join(allowed)}")
 
 
 def map_command(
@@ -115,6 +125,14 @@ def map_command(
 
     if (house_seed is None) == (bag is None):
         raise typer.BadParameter("give exactly one of --house-seed and --bag")
+    # every named choice is checked before anything is written (the output folder included)
+    check_choice("--fusion", fusion, [m.value for m in FusionKind])
+    check_choice("--localization", localization, [m.value for m in LocalizationMode])
+    check_choice("--ego", ego, [m.value for m in EgoMapperKind])
+    if bag is None:
+        from semreg.sim.noise import PRESETS
+
+        check_choice("--noise", noise, sorted(PRESETS))
     if bag is not None:
         from semreg.ros.mapping import map_bag
 

@@ -99,7 +99,24 @@ DEFAULT_EGO_KIND = EgoMapperKind.PROJECTION_SOFT
 
 
 class _Section(BaseModel):
+    """A frozen section validated on construction; a bad value is :class:`ConfigError`."""
+
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+    def __init__(self, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as exc:
+            raise ConfigError(f"invalid {type(self).__name__}: {_one_line(exc)}") from exc
+
+
+def _one_line(exc: ValidationError) -> str:
+    """pydantic's errors as one line: ``field: message; field: message``."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(v) for v in err.get("loc", ())) or "value"
+        parts.append(f"{loc}: {err.get('msg', '')} (got {err.get('input')!r})")
+    return "; ".join(parts)
 
 
 class CameraConfig(_Section):
@@ -246,6 +263,12 @@ class LocalizationConfig(_Section):
     #: default is planar point-to-line odometry with the correlative search and the online
     #: odometer calibration (``localization.presets.PLANAR_SETTING``).
     options: dict[str, dict[str, Any]] = Field(default_factory=_default_localization_options)
+    #: Plausibility bound on one step's reported odometry (metres, radians), checked before
+    #: any state changes in every mode but ``ground_truth``; the localiser gets the same bound
+    #: (``localization.LimitsConfig``, which documents how 1 m / 1 rad follows from the
+    #: motion model). Raise it for streams whose frames are farther apart.
+    max_step_m: float = Field(default=1.0, gt=0.0, allow_inf_nan=False)
+    max_step_rad: float = Field(default=1.0, gt=0.0, allow_inf_nan=False)
 
     @field_validator("mode", mode="before")
     @classmethod
@@ -267,6 +290,29 @@ class LocalizationConfig(_Section):
         if options is None or options == _default_localization_options():
             options = {}
         return {**data, "sensor": key, "options": options}
+
+    @model_validator(mode="after")
+    def _options(self) -> LocalizationConfig:
+        # build the localiser's config now so a bad option fails here, not at the first step
+        if self.mode in (LocalizationMode.GROUND_TRUTH, LocalizationMode.ODOMETRY):
+            return self
+        try:
+            self.localizer_config()
+        except ValueError as exc:
+            raise ValueError(f"invalid localization options: {exc}") from exc
+        return self
+
+    def localizer_config(self) -> Any:
+        """The ``localization.LocalizerConfig`` of this section (mode, sensor profile,
+        options, and the step bound as its ``limits`` unless the options set them)."""
+        from localization.config import LocalizerConfig
+
+        options = dict(self.options)
+        limits = {"max_step_m": self.max_step_m, "max_step_rad": self.max_step_rad}
+        options["limits"] = {**limits, **dict(options.get("limits") or {})}
+        if self.sensor is not None:
+            return LocalizerConfig.preset(self.sensor, mode=self.mode.value, **options)
+        return LocalizerConfig(mode=self.mode.value, **options)
 
 
 class OnlineConfig(_Section):
@@ -305,7 +351,7 @@ class OnlineConfig(_Section):
         try:
             return cls.model_validate(sections)
         except ValidationError as exc:
-            raise ConfigError(f"invalid online config: {exc}") from exc
+            raise ConfigError(f"invalid online config: {_one_line(exc)}") from exc
 
     def updated(self, **sections: dict[str, Any]) -> OnlineConfig:
         """A copy with the given sections' fields replaced (validated), e.g.

@@ -257,6 +257,7 @@ def run_map(
         from semreg.viz.rerun_log import check_rerun_target
 
         check_rerun_target(rerun)
+    _check_names(fusion=fusion, noise=noise, localization=localization, ego=ego)
     d = prepare_out_dir(out_dir, overwrite)
     logger = _rerun_logger(rerun, f"semreg map {house_seed}")
     with torch_threads(threads):
@@ -294,6 +295,18 @@ def run_map(
     )
     files.append(d / MANIFEST)
     return DemoResult(rows=rows, table=table, files=files, wall_time_s=wall, results=[res])
+
+
+def _check_names(fusion: str, noise: str, localization: str, ego: str) -> None:
+    """Resolve every named choice before anything is written: a typed error
+    (:class:`~semreg.errors.ConfigError` / ``NoiseError``) for an unknown name."""
+    from semreg.online.config import EgoMapperKind, FusionKind, LocalizationMode
+    from semreg.sim.noise import NoiseConfig
+
+    FusionKind.resolve(fusion)
+    LocalizationMode.resolve(localization)
+    EgoMapperKind.resolve(ego)
+    NoiseConfig.resolve(noise)
 
 
 @contextlib.contextmanager

@@ -32,7 +32,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from semreg.errors import ConfigError, PipelineError
+from semreg.errors import ConfigError, FormatError, PipelineError, SemregError
 from semreg.geometry import GridFrame, Intrinsics, as_pose, base_from_camera_matrix, se2_compose
 from semreg.online.config import (
     EgoMapperKind,
@@ -255,6 +255,7 @@ class OnlineRegionMapper:
             expected_shape=self._image_shape,
             require_pose=self.mode is LocalizationMode.GROUND_TRUTH,
         )
+        self._check_motion(o)
         t: dict[str, float] = {}
         t0 = time.perf_counter()
         proba = self._classify(o.rgb)
@@ -262,21 +263,31 @@ class OnlineRegionMapper:
         ego = self.ego_mapper(o.rgb, o.depth, proba)
         t2 = time.perf_counter()
         t["classify"], t["map"] = t1 - t0, t2 - t1
+        # the map must take this step's pose: checked on the pose the step would have without
+        # a localiser, before the localiser (whose steps cannot be undone) sees the input
+        ahead = o.pose if self.mode is LocalizationMode.GROUND_TRUTH else self._dead_reckon(o)
+        assert ahead is not None
+        self.global_map.check_pose(ahead)
         # ---- state changes start here (the inputs are valid) ----
-        pose, cov, source, fallback, correction = self._localise(o)
-        t3 = time.perf_counter()
-        t["localise"] = t3 - t2
-        k = self.num_steps
-        self.global_map.integrate(ego, pose, keyframe_id=k)
-        refused = False
-        if (
-            correction is not None
-            and self.config.localization.refuse_on_correction
-            and bool(getattr(self.global_map, "keep_keyframes", False))
-        ):
-            refused = self._refuse(correction, pose)
-        t["fuse"] = time.perf_counter() - t3
-        self._record(o, pose)
+        saved = self._snapshot()
+        try:
+            pose, cov, source, fallback, correction = self._localise(o)
+            t3 = time.perf_counter()
+            t["localise"] = t3 - t2
+            k = self.num_steps
+            self.global_map.integrate(ego, pose, keyframe_id=k)
+            refused = False
+            if (
+                correction is not None
+                and self.config.localization.refuse_on_correction
+                and bool(getattr(self.global_map, "keep_keyframes", False))
+            ):
+                refused = self._refuse(correction, pose)
+            t["fuse"] = time.perf_counter() - t3
+            self._record(o, pose)
+        except BaseException:
+            self._restore(saved)
+            raise
         for name, sec in t.items():
             self.timings[name] = self.timings.get(name, 0.0) + sec
         self.num_steps += 1
@@ -292,6 +303,48 @@ class OnlineRegionMapper:
             timings=t,
             global_map=self.global_map,
         )
+
+    def _check_motion(self, o: Observation) -> None:
+        """Refuse a step whose odometry is beyond ``config.localization.max_step_m`` /
+        ``max_step_rad`` (an odometry glitch), in constant time and before any state changes.
+        The first step's odometry is not used, and ``ground_truth`` mode uses none."""
+        if self.num_steps == 0 or self.mode is LocalizationMode.GROUND_TRUTH:
+            return
+        lc = self.config.localization
+        dist, turn = float(np.hypot(o.odometry[0], o.odometry[1])), abs(float(o.odometry[2]))
+        if dist > lc.max_step_m or turn > lc.max_step_rad:
+            raise PipelineError(
+                f"odometry step ({dist:.3g} m, {turn:.3g} rad) is beyond the plausible "
+                f"{lc.max_step_m:g} m / {lc.max_step_rad:g} rad per step "
+                "(localization.max_step_m / max_step_rad)"
+            )
+
+    def _snapshot(self) -> dict[str, Any]:
+        """What a step may change, cheaply: list lengths and the references it replaces."""
+        tr = self.trajectories
+        return {
+            "estimate": list(tr.estimate),
+            "dead_reckoning": len(tr.dead_reckoning),
+            "ground_truth": len(tr.ground_truth),
+            "events": len(self.events),
+            "localizer": self.localizer,
+            "offset": self._localizer_offset,
+            "localizer_steps": getattr(self.localizer, "n_steps", None),
+        }
+
+    def _restore(self, saved: dict[str, Any]) -> None:
+        """Undo a step that failed after its checks. The map is unchanged by a failing
+        ``integrate``; a localiser that already took the step cannot take it back, so it is
+        dropped and the next step starts a fresh one at the last pose (as after a failure)."""
+        tr = self.trajectories
+        tr.estimate[:] = saved["estimate"]
+        del tr.dead_reckoning[saved["dead_reckoning"] :]
+        del tr.ground_truth[saved["ground_truth"] :]
+        del self.events[saved["events"] :]
+        self._localizer_offset = saved["offset"]
+        loc = saved["localizer"]
+        moved = loc is not None and getattr(loc, "n_steps", None) != saved["localizer_steps"]
+        self.localizer = None if moved else loc
 
     def run(self, stream: Any) -> StepState | None:
         """Step through an iterable of observations; returns the last state (None if empty)."""
@@ -424,25 +477,37 @@ class OnlineRegionMapper:
         from semreg.online.io import read_run_file
 
         run = read_run_file(path)
-        config = OnlineConfig.from_json(run.config_json)
+        try:
+            config = OnlineConfig.from_json(run.config_json)
+        except ConfigError as exc:
+            raise FormatError(f"{path}: config_json: {exc}") from exc
         meta = run.meta
+        try:
+            gmap = map_from_bytes(run.map_bytes)
+        except FormatError as exc:
+            raise FormatError(f"{path}: map_file: {exc}") from exc
+        for name, traj in run.trajectories.items():
+            if traj.shape[0]:
+                try:  # a pose the map cannot take would make the next step fail
+                    gmap.check_pose(traj[np.argmax(np.abs(traj[:, :2]).max(axis=1))])
+                except SemregError as exc:
+                    raise FormatError(f"{path}: traj_{name}: {exc}") from exc
         clf = classifier if classifier is not None else load_classifier(config)
-        gmap = map_from_bytes(run.map_bytes)
         obj = cls(
             config=config,
             classifier=clf,
             ego_mapper=build_ego_mapper(config),
             global_map=gmap,
             localizer_factory=localizer_factory(config),
-            initial_pose=meta.get("initial_pose"),
+            initial_pose=meta["initial_pose"],
         )
-        obj.num_steps = int(meta.get("num_steps", 0))
-        obj.timings = {str(k): float(v) for k, v in meta.get("timings", {}).items()}
+        obj.num_steps = int(meta["num_steps"])
+        obj.timings = {str(k): float(v) for k, v in meta["timings"].items()}
         obj.events = [
             LocalizationEvent(
                 int(e["step"]), str(e["kind"]), str(e["detail"]), int(e["num_keyframes"])
             )
-            for e in meta.get("events", [])
+            for e in meta["events"]
         ]
         tr = run.trajectories
         obj.trajectories = Trajectories(
@@ -542,7 +607,7 @@ def localizer_factory(config: OnlineConfig) -> Any:
     mode = LocalizationMode.resolve(config.localization.mode)
     if mode in (LocalizationMode.GROUND_TRUTH, LocalizationMode.ODOMETRY):
         return None
-    from localization import CameraModel, Localizer, LocalizerConfig
+    from localization import CameraModel, Localizer
 
     k = camera_intrinsics(config)
     cam = config.camera
@@ -557,11 +622,7 @@ def localizer_factory(config: OnlineConfig) -> Any:
         T_base_cam=base_from_camera_matrix(cam.camera_height, cam.pitch),
     )
     try:
-        sensor, options = config.localization.sensor, dict(config.localization.options)
-        if sensor is not None:
-            loc_config = LocalizerConfig.preset(sensor, mode=mode.value, **options)
-        else:
-            loc_config = LocalizerConfig(mode=mode.value, **options)
+        loc_config = config.localization.localizer_config()
     except ValueError as exc:
         raise ConfigError(f"invalid localization options: {exc}") from exc
 
