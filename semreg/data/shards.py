@@ -185,6 +185,24 @@ def read_shard_meta(shard_dir: Path) -> dict[str, Any]:
         )
     if not isinstance(meta.get("fields"), dict) or set(meta["fields"]) != set(FIELD_DTYPES):
         raise FormatError(f"shard {shard_dir} lists fields other than {sorted(FIELD_DTYPES)}")
+    count = meta.get("count")
+    if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+        raise FormatError(f"shard meta {path}: count must be an int >= 0, got {count!r}")
+    for name, spec in meta["fields"].items():
+        ok = (
+            isinstance(spec, dict)
+            and isinstance(spec.get("dtype"), str)
+            and isinstance(spec.get("shape"), list)
+            and all(
+                isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in spec["shape"]
+            )
+            and isinstance(spec.get("crc32"), int)
+        )
+        if not ok:
+            raise FormatError(
+                f"shard meta {path}: fields.{name} must be {{dtype: str, shape: [int >= 0], "
+                f"crc32: int}}, got {spec!r}"
+            )
     return meta
 
 
@@ -204,6 +222,17 @@ def open_shard(shard_dir: Path, verify: bool = False, mmap: bool = True) -> dict
     out: dict[str, NDArray[Any]] = {}
     for name, spec in meta["fields"].items():
         path = shard_dir / f"{name}.npy"
+        try:
+            declared = (
+                int(np.prod(spec["shape"], dtype=np.float64)) * np.dtype(spec["dtype"]).itemsize
+            )
+        except TypeError as exc:
+            raise FormatError(f"shard meta of {path}: unknown dtype {spec['dtype']!r}") from exc
+        # never allocate from the meta's numbers: the file must hold what they declare
+        if path.is_file() and declared > path.stat().st_size:
+            raise FormatError(
+                f"shard file {path} holds {path.stat().st_size} bytes; meta declares {declared}"
+            )
         try:
             arr = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
         except (OSError, ValueError) as exc:

@@ -228,6 +228,10 @@ class KeyframeStore:
             raise MapError("keyframe arrays are inconsistent")
         if len(set(int(i) for i in ids)) != n:
             raise MapError("keyframe ids are not unique")
+        if n and (ids.dtype.kind not in "iu" or int(ids.min()) < 0):
+            raise MapError("keyframe ids must be non-negative integers")
+        if n and (poses.dtype.kind != "f" or not np.all(np.isfinite(poses))):
+            raise MapError("keyframe poses must be finite floats")
         for m in range(n):
             vals = np.array(values[v_off[m] : v_off[m + 1]])
             idx = np.array(index[i_off[m] : i_off[m + 1]]) if has_index[m] else None
