@@ -23,7 +23,8 @@ def _run(stream: list[dict[str, Any]], start: np.ndarray, bias: float, **map_sec
     cfg = OnlineConfig.build(
         camera={"width": 48, "height": 48},
         map={"fusion": "dirichlet", **map_section},
-        localization={"mode": "odometry"},
+        # a 1 m bias per step is beyond the default plausibility bound (1 m): widen it
+        localization={"mode": "odometry", "max_step_m": 2.0},
     )
     m = OnlineRegionMapper.from_config(cfg, classifier=TinyClassifier(), initial_pose=start)
     extents = []

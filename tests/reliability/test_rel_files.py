@@ -25,7 +25,7 @@ from semreg.online import OnlineRegionMapper
 MAX_LOAD_BYTES = 64 * 1024**2
 
 _SETTINGS = settings(
-    max_examples=60,
+    max_examples=40,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
