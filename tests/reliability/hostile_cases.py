@@ -491,11 +491,13 @@ def main() -> None:
             "",
             f"{len(CASES)} kinds, {ok} with the required outcome.",
             "",
-            "Beside them the property tests generate 260 cases a run (hypothesis): 4 × 40 "
+            "Beside them the property tests generate 320 cases a run (hypothesis): 4 × 40 "
             "mutations of saved map and run files (truncation, flipped bytes, meta fields "
             "dropped or retyped, arrays reshaped or retyped), each a `FormatError` or a correct "
             "load under 64 MiB of allocation, and 100 bad observations, each a typed error "
-            "with the state hash unchanged.",
+            "with the state hash unchanged, and 60 bad localiser steps (implausible or "
+            "non-finite motion, bad depth), each a `LocalizationError` with the localiser "
+            "unchanged.",
             "",
             "| area | bad input | outcome | |",
             "| --- | --- | --- | --- |",

@@ -156,3 +156,54 @@ def _warm() -> Any:
 
 
 _WARM_MAPPER = _warm()
+
+
+def _localizer_state(loc: Any) -> tuple[Any, ...]:
+    graph = loc.graph
+    return (loc.n_steps, None if graph is None else graph.n_poses, loc.trajectory().tobytes())
+
+
+_BAD_MOTION = st.one_of(
+    st.tuples(st.floats(1.01, 1e12), st.floats(-1, 1), st.floats(-0.5, 0.5)),
+    st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.floats(1.01, 1e6)),
+    st.tuples(st.just(np.nan), st.floats(-1, 1), st.floats(-1, 1)),
+    st.tuples(st.floats(-1, 1), st.just(-np.inf), st.floats(-1, 1)),
+)
+_BAD_DEPTH = st.sampled_from(
+    [
+        np.full((48, 48), np.nan, np.float32),
+        np.full((48, 48), np.inf, np.float32),
+        np.zeros((48, 47), np.float32),
+        np.zeros((48, 48), np.float32),  # no valid return
+    ]
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    motion=st.one_of(_BAD_MOTION.map(np.array), st.none()), depth=st.one_of(_BAD_DEPTH, st.none())
+)
+def test_random_bad_localizer_step_is_typed_and_changes_nothing(motion: Any, depth: Any) -> None:
+    from localization.errors import LocalizationError
+
+    loc = _WARM_MAPPER.localizer
+    good_depth, good_motion = STREAM[WARM]["depth"], STREAM[WARM]["odometry"]
+    if motion is None and depth is None:
+        motion = np.array([2.0, 0.0, 0.0])
+    before = _localizer_state(loc)
+    with pytest.raises(LocalizationError):
+        loc.step(good_depth if depth is None else depth, good_motion if motion is None else motion)
+    assert _localizer_state(loc) == before
+
+
+def test_loading_bad_state_into_a_map_leaves_it_unchanged() -> None:
+    m = _warm()
+    gmap = m.global_map
+    arrays = gmap.state_arrays()
+    before = mapper_hash(m)
+    for name in arrays:
+        bad = dict(arrays)
+        bad[name] = np.full_like(arrays[name], np.nan) if name != "tiles/keys" else arrays[name][:0]
+        with pytest.raises(MapError):
+            gmap.load_state_arrays(bad)
+        assert mapper_hash(m) == before, name
