@@ -19,6 +19,7 @@ dense arrays are cut into tiles (tiles holding only fresh state are not allocate
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -119,9 +120,10 @@ def load_map(
     except json.JSONDecodeError as exc:
         raise FormatError(f"{p}: corrupt metadata") from exc
     _check_meta(p, meta, version)
-    if files.get("labels", np.array([], dtype="<U1")).dtype.kind not in "U":
-        raise FormatError(f"{p}: labels must be a string array")
-    labels = tuple(str(v) for v in files.get("labels", np.array([])))
+    label_arr = files.get("labels", np.array([], dtype="<U1"))
+    if label_arr.ndim != 1 or label_arr.dtype.kind != "U":
+        raise FormatError(f"{p}: labels must be a 1-D string array, got {label_arr.dtype}")
+    labels = tuple(str(v) for v in label_arr)
     if labels != tuple(meta.get("labels", ())):
         raise FormatError(f"{p}: label arrays disagree with the metadata")
     if expected_labels is not None and labels != tuple(expected_labels):
@@ -192,7 +194,12 @@ def _check_meta(p: Path, meta: Any, version: int) -> None:
         return isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi
 
     def is_num(v: Any) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+        if not isinstance(v, int | float) or isinstance(v, bool):
+            return False
+        try:  # a huge JSON int overflows float: not a usable number either
+            return math.isfinite(float(v))
+        except OverflowError:
+            return False
 
     def is_xy(v: Any) -> bool:
         return isinstance(v, list) and len(v) == 2 and all(is_num(x) for x in v)

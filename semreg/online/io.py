@@ -18,6 +18,7 @@ The file is written atomically (:func:`semreg._io.atomic_savez`).
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -151,7 +152,12 @@ def _is_int(v: Any) -> bool:
 
 
 def _is_num(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:  # a huge JSON int overflows float: not a usable number either
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
 
 
 def check_run_meta(path: str | os.PathLike[str], meta: Any) -> dict[str, Any]:

@@ -160,3 +160,9 @@ def test_cli_bad_choice_one_line_exit_2_nothing_created(
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and flag in lines[0] and value in lines[0], res.stderr
     assert not out.exists()
+
+
+def test_map_labels_as_a_string_scalar(map_file: Path) -> None:
+    _rewrite(map_file, "labels", lambda a: np.array("text"))
+    with pytest.raises(FormatError, match="labels"):
+        GlobalRegionMap.load(map_file)
