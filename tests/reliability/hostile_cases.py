@@ -227,6 +227,12 @@ for _kind, _key, _change in [
     ("format_version 99", "format_version", lambda a: np.array(99)),
     ("format_version a string", "format_version", lambda a: np.array("two")),
     ("another label set", "labels", lambda a: a[::-1]),
+    ("labels a string scalar", "labels", lambda a: np.array("text")),
+    (
+        "resolution 10**400 (overflows a float)",
+        "meta",
+        _meta(lambda m: {**m, "resolution": 10**400}),
+    ),
     ("tile keys of shape (N, 3)", "tiles__keys", lambda a: np.zeros((len(a), 3), np.int64)),
     ("keyframe poses NaN", "keyframes__poses", lambda a: np.full_like(a, np.nan)),
 ]:
