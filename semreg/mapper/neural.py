@@ -5,7 +5,9 @@ Output (2 + C, L, L) float32, agent in cell ``(L - 1, L // 2)`` facing up, 5 cm 
 * channel 0: occupancy probability (sigmoid of the occupancy logit);
 * channel 1: explored probability where it reaches ``explored_threshold``, 0 elsewhere, so
   the fusion's visibility weight is the network's confidence and cells it does not claim
-  carry no evidence;
+  carry no evidence; cells where a depth point falls (the geometric projection) are explored
+  with weight 1 whatever the network says (``geometric_explored``), so the mapper never
+  sees less than the projection mappers, e.g. under depth noise it was not trained on;
 * channels 2..: the region distribution (softmax) on explored cells, summing to one there;
   zero outside them (no region mass where nothing was seen).
 
@@ -73,8 +75,10 @@ class NeuralMapper:
         threads: int | None = None,
         camera_height: float | None = None,
         pitch: float = 0.0,
+        geometric_explored: bool = True,
     ) -> None:
         cfg = net.config
+        self.geometric_explored = bool(geometric_explored)
         self.net = fused_for_inference(net)
         s = cfg.image_size
         # The stream is resampled to the S x S input; lifting uses the stream's own camera.
@@ -145,6 +149,17 @@ class NeuralMapper:
         return rgb_t, depth_t
 
     # ------------------------------------------------------------------ the protocol
+    def _projected(self, depth: torch.Tensor) -> torch.Tensor:
+        """(B, L, L) bool: cells the geometric depth projection sees (floor or obstacle)."""
+        from semreg.mapper.lift import depth_cells, topdown_depth
+
+        net, cfg = self.net, self.config
+        flat, height, valid = depth_cells(
+            depth[:, 0], net.rays1, net.grid, net.camera_height, cfg.max_depth, pitch=net.pitch
+        )
+        td = topdown_depth(flat, height, valid, net.grid, (cfg.obstacle_low, cfg.obstacle_high))
+        return net.grid.crop(td[:, 1]) > 0.5
+
     def predict_batch(self, rgb: torch.Tensor, depth: torch.Tensor) -> NDArray[np.float32]:
         """rgb (B, 3, S, S) float [0, 1], depth (B, 1, S, S) metres → (B, 2 + C, L, L) ego
         maps (module docstring)."""
@@ -154,7 +169,8 @@ class NeuralMapper:
         try:
             with torch.inference_mode():
                 geo, reg = self.net(rgb, depth)
-                return ego_maps_from_logits(geo, reg, self.config.explored_threshold)
+                observed = self._projected(depth) if self.geometric_explored else None
+                return ego_maps_from_logits(geo, reg, self.config.explored_threshold, observed)
         finally:
             if self.threads is not None:
                 torch.set_num_threads(old)
@@ -199,13 +215,20 @@ def fused_for_inference(net: RegionMapperNet) -> RegionMapperNet:
 
 
 def ego_maps_from_logits(
-    geometry: torch.Tensor, regions: torch.Tensor, explored_threshold: float
+    geometry: torch.Tensor,
+    regions: torch.Tensor,
+    explored_threshold: float,
+    observed: torch.Tensor | None = None,
 ) -> NDArray[np.float32]:
-    """(B, 2, L, L) and (B, C, L, L) logits → (B, 2 + C, L, L) float32 ego maps."""
+    """(B, 2, L, L) and (B, C, L, L) logits → (B, 2 + C, L, L) float32 ego maps; cells of
+    ``observed`` (B, L, L) bool (a depth point fell there) count as explored with weight 1."""
     occ = torch.sigmoid(geometry[:, 0])
     expl = torch.sigmoid(geometry[:, 1])
     seen = expl >= explored_threshold
     expl = torch.where(seen, expl, torch.zeros_like(expl))
+    if observed is not None:
+        seen = seen | observed
+        expl = torch.where(observed, torch.ones_like(expl), expl)
     probs = torch.softmax(regions.float(), dim=1) * seen[:, None]
     out = torch.cat([occ[:, None], expl[:, None], probs], dim=1)
     return out.numpy().astype(np.float32, copy=False)

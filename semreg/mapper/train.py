@@ -133,11 +133,20 @@ def train_mapper(
     if train.batch_size % world:
         raise MapperError(f"batch_size {train.batch_size} is not divisible by {world} processes")
     run_cfg = _run_config(config, train, data)
-    state = _prepare_folder(out, run_cfg, resume)
-    device = _device(rank)
+    # Rank 0 alone checks and claims the folder (the others would find its config.json and
+    # refuse it); they read the same saved state once it has.
+    state = None
     if rank == 0:
+        state = _prepare_folder(out, run_cfg, resume)
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / "config.json", run_cfg)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        if rank != 0 and resume and (out / "state.pt").exists():
+            state = torch.load(out / "state.pt", map_location="cpu", weights_only=False)
+    device = _device(rank)
 
     ds = MapperDataset(
         data, "train", image_size=config.image_size, noise=train.noise, seed=train.seed

@@ -164,3 +164,18 @@ def test_folded_batchnorm_gives_the_network_outputs(tiny_run: Any) -> None:
     with torch.no_grad():
         for a, b in zip(fused(*x), trained.eval()(*x), strict=True):
             torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+
+
+def test_cells_a_depth_point_falls_in_are_always_explored(net: RegionMapperNet) -> None:
+    from semreg.geometry import project_depth_to_egocentric
+
+    k = Intrinsics.from_hfov(64, 64, 90.0)
+    rgb, depth = _frame(64, seed=6)
+    projected = project_depth_to_egocentric(depth[..., 0], k)[1] > 0.5
+    with_geo = NeuralMapper(net, k)(rgb, depth, UNIFORM)
+    without = NeuralMapper(net, k, geometric_explored=False)(rgb, depth, UNIFORM)
+    assert projected.sum() > 50
+    assert np.all(with_geo[1][projected] == 1.0)
+    assert np.all((with_geo[1] > 0) == ((without[1] > 0) | projected))
+    seen = with_geo[1] > 0
+    np.testing.assert_allclose(with_geo[2:, seen].sum(axis=0), 1.0, atol=1e-5)

@@ -50,6 +50,7 @@ def test_off_centre_intrinsics_put_the_floor_on_its_cells(pitch_deg: float) -> N
             camera_pitch_deg=pitch_deg,
         ),
         localization={"mode": "odometry"},
+        ego={"kind": "projection_soft"},
     )
     assert camera_intrinsics(cfg) == K
     depth, fl = _floor(K, math.radians(pitch_deg))

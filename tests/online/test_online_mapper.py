@@ -71,7 +71,10 @@ def test_constant_classifier_gives_its_argmax_everywhere(
 ) -> None:
     rng = np.random.default_rng(1)
     p = rng.dirichlet(np.ones(NUM_CLASSES) * 2.0)
-    m = _build(stream48[:15], _mapper(fusion=fusion), classifier=ConstantClassifier(p))
+    # The projection mapper paints the classifier's distribution: a constant classifier must
+    # then come out unchanged through every fusion.
+    cfg = _mapper(fusion=fusion, ego={"kind": "projection_soft"})
+    m = _build(stream48[:15], cfg, classifier=ConstantClassifier(p))
     for obs in stream48[:15]:
         state = m.step(obs)
         assert state.ego_map.shape == (2 + NUM_CLASSES, 101, 101)
