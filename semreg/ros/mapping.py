@@ -29,6 +29,7 @@ import numpy as np
 
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError
+from semreg.online.config import DEFAULT_EGO_KIND
 from semreg.ros.reader import DEPTH_TOPIC, INFO_TOPIC, ODOM_TOPIC, RGB_TOPIC, BagReader
 
 MANIFEST = "run.json"
@@ -52,7 +53,7 @@ def bag_config(
     *,
     fusion: str = "dirichlet",
     localization: str = "pose_graph",
-    ego: str = "projection_soft",
+    ego: str = DEFAULT_EGO_KIND.value,
     camera_height: float = 1.25,
     camera_pitch_deg: float = 0.0,
     map_size: int = BAG_MAP_SIZE,
@@ -97,7 +98,7 @@ def map_bag(
     missing_odometry: str = "skip",
     fusion: str = "dirichlet",
     localization: str = "pose_graph",
-    ego: str = "projection_soft",
+    ego: str = DEFAULT_EGO_KIND.value,
     camera_height: float = 1.25,
     camera_pitch_deg: float = 0.0,
     map_size: int = BAG_MAP_SIZE,
