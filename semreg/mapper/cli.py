@@ -150,9 +150,9 @@ def evaluate(
         rows.append(row)
         typer.echo(json.dumps(row))
     if projection and cfg is not None:
-        from semreg.mapper.train import load_classifier_for
+        from semreg.classify.model import RegionClassifier
 
-        clf = load_classifier_for(cfg.model_copy(update={"features": "spatial", "inputs": "rgbd"}))
+        clf = RegionClassifier.from_pretrained(cfg.classifier_checkpoint)
         ds = MapperDataset(data, split, image_size=cfg.image_size)
         row = {"name": "projection", **evaluate_projection(clf, ds, cfg, max_items=max_items)}
         rows.append(row)

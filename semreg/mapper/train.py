@@ -184,6 +184,8 @@ def train_mapper(
         ds.set_epoch(epoch)
         perm = np.random.default_rng([train.seed, epoch]).permutation(len(ds))[:n_items]
         mine = perm[rank::world]
+        # The loader draws its worker base seed from a generator; ours keeps it off the
+        # caller's global torch RNG.
         gen = torch.Generator().manual_seed(train.seed * 1000 + epoch)
         loader = DataLoader(
             Subset(ds, mine.tolist()),
