@@ -35,6 +35,7 @@ from semreg.labels import LABELS
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
+    "check_header",
     "current_appearance_version",
     "load_checkpoint",
     "save_checkpoint",
@@ -104,6 +105,28 @@ def load_checkpoint(
     return validate_payload(data, str(p), expect_backbone)
 
 
+def check_header(
+    data: Any, source: str, kind: str, fmt: str, version: int, required: tuple[str, ...]
+) -> None:
+    """The checks every semreg checkpoint shares: a dict of format ``fmt`` and
+    ``format_version`` ``version``, holding the ``required`` fields and semreg's label set;
+    FormatError naming ``source`` and the ``kind`` of checkpoint otherwise."""
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        raise FormatError(f"{source} is not a semreg {kind} checkpoint")
+    if data.get("format_version") != version:
+        raise FormatError(
+            f"{source} has {kind} checkpoint format_version {data.get('format_version')!r}; "
+            f"this semreg reads {version}"
+        )
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise FormatError(f"{source} lacks {kind} checkpoint fields {missing}")
+    if tuple(data["labels"]) != LABELS:
+        raise FormatError(
+            f"{source} was trained for labels {tuple(data['labels'])}, not semreg's {LABELS}"
+        )
+
+
 def validate_payload(
     data: Any, source: str = "checkpoint", expect_backbone: str | None = None
 ) -> dict[str, Any]:
@@ -111,20 +134,7 @@ def validate_payload(
     from ``source`` and return it with ``meta_json`` decoded into ``meta``; the errors of
     :func:`load_checkpoint`."""
     p = source
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise FormatError(f"{p} is not a semreg classifier checkpoint")
-    if data.get("format_version") != CHECKPOINT_VERSION:
-        raise FormatError(
-            f"{p} has checkpoint format_version {data.get('format_version')!r}; "
-            f"this semreg reads {CHECKPOINT_VERSION}"
-        )
-    missing = [k for k in _REQUIRED if k not in data]
-    if missing:
-        raise FormatError(f"{p} lacks checkpoint fields {missing}")
-    if tuple(data["labels"]) != LABELS:
-        raise FormatError(
-            f"{p} was trained for labels {tuple(data['labels'])}, not semreg's {LABELS}"
-        )
+    check_header(data, p, "classifier", CHECKPOINT_FORMAT, CHECKPOINT_VERSION, _REQUIRED)
     if expect_backbone is not None and data["backbone"] != expect_backbone:
         raise ClassifierError(
             f"{p} holds backbone {data['backbone']!r}, expected {expect_backbone!r}"

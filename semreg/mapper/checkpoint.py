@@ -28,7 +28,12 @@ from typing import Any
 import torch
 
 from semreg._io import atomic_path
-from semreg.classify.checkpoint import current_appearance_version, stamped, validate_payload
+from semreg.classify.checkpoint import (
+    check_header,
+    current_appearance_version,
+    stamped,
+    validate_payload,
+)
 from semreg.errors import FormatError, MapperError
 from semreg.labels import LABELS
 from semreg.mapper.config import MapperConfig
@@ -102,18 +107,9 @@ def load_mapper_checkpoint(
         data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise FormatError(f"{p} is not a readable mapper checkpoint: {exc}") from exc
-    if not isinstance(data, dict) or data.get("format") != MAPPER_CHECKPOINT_FORMAT:
-        raise FormatError(f"{p} is not a semreg mapper checkpoint")
-    if data.get("format_version") != MAPPER_CHECKPOINT_VERSION:
-        raise FormatError(
-            f"{p} has mapper checkpoint format_version {data.get('format_version')!r}; "
-            f"this semreg reads {MAPPER_CHECKPOINT_VERSION}"
-        )
-    missing = [k for k in _REQUIRED if k not in data]
-    if missing:
-        raise FormatError(f"{p} lacks mapper checkpoint fields {missing}")
-    if tuple(data["labels"]) != LABELS:
-        raise FormatError(f"{p} maps labels {tuple(data['labels'])}, not semreg's {LABELS}")
+    check_header(
+        data, str(p), "mapper", MAPPER_CHECKPOINT_FORMAT, MAPPER_CHECKPOINT_VERSION, _REQUIRED
+    )
     here = current_appearance_version()
     theirs = data["appearance_version"]
     if check_appearance and here is not None and theirs is not None and str(theirs) != here:
