@@ -24,6 +24,7 @@ from localization.errors import (
     LocalizationFormatError,
     LoopClosureError,
     PoseError,
+    StepError,
 )
 from localization.geometry import CameraModel
 
@@ -74,5 +75,6 @@ __all__ = [
     "PoseCorrection",
     "PoseError",
     "PoseGraph",
+    "StepError",
     "StepResult",
 ]

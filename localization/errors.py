@@ -2,7 +2,8 @@
 
 Every error the package raises on bad input derives from :class:`LocalizationError`, which
 derives from ``ValueError`` so callers that only know the standard library still catch it.
-Errors are raised before any state (graph, filter, odometry map) changes.
+Errors are raised before any state (graph, filter, odometry map) changes; a failure found
+only after the state began to change is rolled back first (:class:`StepError`).
 """
 
 from __future__ import annotations
@@ -30,6 +31,12 @@ class PoseError(LocalizationError):
 
 class GraphError(LocalizationError):
     """Pose-graph misuse: unknown keys, self-loops, updates that would corrupt the graph."""
+
+
+class StepError(LocalizationError):
+    """A failure inside the odometry or the pose graph during a call that had passed its
+    input checks (e.g. GTSAM's ``IndeterminantLinearSystemException``); the localiser was
+    rolled back, so it is as it was before the call. The original error is the cause."""
 
 
 class LoopClosureError(LocalizationError):

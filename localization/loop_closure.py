@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -378,6 +379,27 @@ class KeyframeStore:
         self._second[k] = (
             not self._first[k] and 0 < q.partial_min_points <= len(cloud) and k in self._scans
         )
+
+    def checkpoint(self) -> dict[str, Any]:
+        """The store's state now, for :meth:`rollback`: copies of its maps (the clouds, scans
+        and trees they hold are never changed in place, so they are shared) and tier masks."""
+        return {name: value.copy() for name, value in self._state().items()}
+
+    def rollback(self, saved: dict[str, Any]) -> None:
+        """Return to the state of ``saved`` (a :meth:`checkpoint` of this store)."""
+        for name, value in saved.items():
+            setattr(self, name, value.copy())
+
+    def _state(self) -> dict[str, Any]:
+        return {
+            "_clouds": self._clouds,
+            "_spread": self._spread,
+            "_trees": self._trees,
+            "_scans": self._scans,
+            "_scan_trees": self._scan_trees,
+            "_first": self._first,
+            "_second": self._second,
+        }
 
     def tiers(self, n: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """Two (n,) masks, kept per key as keyframes are added: the first tier — keys with a usable

@@ -24,10 +24,11 @@ the step; see :class:`MotionNoise`.
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -50,6 +51,8 @@ from localization.geometry import (
 logger = logging.getLogger(__name__)
 
 if TYPE_CHECKING:  # planar imports this module; the annotation only
+    from kiss_icp.kiss_icp import KissICP
+
     from localization.planar.scan import Scan2D
 
 FloatArray = NDArray[np.float64]
@@ -471,13 +474,45 @@ class KissIcpOdometry:
             ),
             adaptive_threshold=AdaptiveThresholdConfig(fixed_threshold=threshold),
         )
-        self._kiss = KissICP(self.config)
+        self._kiss: KissICP | None = KissICP(self.config)
+        self._kiss_points: FloatArray | None = None  # the map's points while _kiss is None
         self._pose = np.zeros(3)  # planar pose of the current frame in the odometry frame
         self._started = False
         self._pending_cov = np.zeros((3, 3))
         self.heading_offsets = tuple(float(o) for o in heading_offsets)
         self._recent = RecentCloud() if self.heading_offsets else None
         self.calibration = OdometerCalibration(calibration) if calibration else None
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> KissIcpOdometry:
+        """An independent copy (a localiser takes one as its checkpoint every step).
+        KISS-ICP's C++ voxel map cannot be pickled, and filling a fresh one costs 15 ms at
+        48 000 points where exporting its points costs 0.5 ms
+        (benchmarks/localizer_checkpoint.py): the copy keeps the points and builds its map
+        on first use, voxel by voxel in the same order, so registration against it gives
+        the same result bit for bit."""
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        for name, value in vars(self).items():
+            if name not in ("_kiss", "_kiss_points"):
+                setattr(new, name, copy.deepcopy(value, memo))
+        new._kiss = None
+        new._kiss_points = (
+            self._kiss.local_map.point_cloud()
+            if self._kiss is not None
+            else np.array(self._kiss_points, copy=True)
+        )
+        return new
+
+    def _kiss_icp(self) -> KissICP:
+        """The KISS-ICP instance (voxel map, registration), built here after a copy."""
+        if self._kiss is None:
+            from kiss_icp.kiss_icp import KissICP
+
+            kiss = KissICP(self.config)
+            if self._kiss_points is not None and len(self._kiss_points):
+                kiss.local_map.add_points(self._kiss_points)
+            self._kiss, self._kiss_points = kiss, None
+        return self._kiss
 
     @property
     def pose(self) -> FloatArray:
@@ -521,7 +556,7 @@ class KissIcpOdometry:
             src = SOURCE_PRIOR
         elif len(source) < hp.min_points:
             fallback = f"few points: {len(source)} wall points < {hp.min_points}"
-        elif self._kiss.local_map.empty():
+        elif self._kiss_icp().local_map.empty():
             fallback = "empty local map"
         else:
             start = prior_pose
@@ -532,9 +567,10 @@ class KissIcpOdometry:
                     start, _ = self._recent.best_heading(source, prior_pose, offs)
             t = se2_to_se3(start)
             for sigma in (*self.coarse_thresholds, self.threshold):
-                t = self._kiss.registration.align_points_to_map(
+                kiss = self._kiss_icp()
+                t = kiss.registration.align_points_to_map(
                     points=source,
-                    voxel_map=self._kiss.local_map,
+                    voxel_map=kiss.local_map,
                     initial_guess=se2_to_se3(se3_to_se2(np.asarray(t))),
                     max_correspondance_distance=3.0 * sigma,
                     kernel=sigma,
@@ -580,7 +616,7 @@ class KissIcpOdometry:
             if self.calibration is not None:
                 self.calibration.interrupt()
         if len(frame):
-            self._kiss.local_map.update(frame, se2_to_se3(new_pose))
+            self._kiss_icp().local_map.update(frame, se2_to_se3(new_pose))
         if self._recent is not None and len(source):
             self._recent.add(source, new_pose)
         self._pose = new_pose

@@ -17,9 +17,12 @@ estimate (index = step).
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -32,7 +35,14 @@ from localization.config import (
     _loop_params,
     _planar_params,
 )
-from localization.errors import DepthError, GraphError, LocalizationConfigError, PoseError
+from localization.errors import (
+    DepthError,
+    GraphError,
+    LocalizationConfigError,
+    LocalizationError,
+    PoseError,
+    StepError,
+)
 from localization.filter import UkfFilter
 from localization.geometry import (
     CameraModel,
@@ -164,6 +174,60 @@ def make_loop_params(config: LocalizerConfig) -> LoopClosureParams:
     return _loop_params(config.loop)
 
 
+# ------------------------------------------------------------------------------ checkpoints
+_T = TypeVar("_T")
+
+#: Localiser attributes no call changes: left out of checkpoints.
+_FIXED_STATE = frozenset({"config", "camera", "mode", "_initial", "_noise", "_loop_params"})
+
+
+@runtime_checkable
+class Transactional(Protocol):
+    """A component that checkpoints itself more cheaply than a deep copy (the pose graph:
+    its solver cannot be copied in O(1); the keyframe store: it shares its clouds)."""
+
+    def checkpoint(self) -> Any: ...
+
+    def rollback(self, saved: Any) -> None: ...
+
+
+@dataclass(frozen=True)
+class LocalizerCheckpoint:
+    """A :class:`Localizer`'s state (:meth:`Localizer.checkpoint`); opaque to callers."""
+
+    owner: int
+    state: dict[str, tuple[str, Any, Any]]
+
+
+def _save(value: Any) -> tuple[str, Any, Any]:
+    """(how, object, saved) for one attribute. Lists are copied one level: a step appends
+    new poses and never changes one in place."""
+    if isinstance(value, Transactional):
+        return "own", value, value.checkpoint()
+    if isinstance(value, list):
+        return "list", None, list(value)
+    if isinstance(value, np.ndarray):
+        return "array", None, value.copy()
+    if value is None or isinstance(value, bool | int | float | str):
+        return "value", None, value
+    return "deep", None, copy.deepcopy(value)
+
+
+def _load(entry: tuple[str, Any, Any]) -> Any:
+    """The attribute's value restored from :func:`_save`'s entry (which stays reusable)."""
+    how, obj, saved = entry
+    if how == "own":
+        obj.rollback(saved)
+        return obj
+    if how == "list":
+        return list(saved)
+    if how == "array":
+        return saved.copy()
+    if how == "deep":
+        return copy.deepcopy(saved)
+    return saved
+
+
 # ------------------------------------------------------------------------------------- front
 #: (m, rad): an odometry-chain guess this far from the estimate's is worth its own attempt.
 CHAIN_GUESS_TOLERANCE = (0.2, 0.1)
@@ -257,6 +321,9 @@ class Localizer:
                 raise DepthError("depth has no valid return inside the range limits")
         else:
             d = None
+        return self._transaction(f"step {self._step}", lambda: self._step_checked(d, u))
+
+    def _step_checked(self, d: NDArray[np.float32] | None, u: FloatArray) -> StepResult:
         first = self._step == 0
         if first:
             u = np.zeros(3)
@@ -280,15 +347,55 @@ class Localizer:
         pts = np.asarray(od.points)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise PoseError(f"od.points must be (N, 3), got {pts.shape}")
-        first = self._step == 0
-        if first:
-            u = np.zeros(3)
-        if self.mode is LocalizationMode.ODOMETRY:
-            res = self._step_dead_reckoning(u, first, None)
-        else:
-            res = self._consume(od, u, first)
-        self._step += 1
-        return res
+
+        def run() -> StepResult:
+            first = self._step == 0
+            v = np.zeros(3) if first else u
+            if self.mode is LocalizationMode.ODOMETRY:
+                res = self._step_dead_reckoning(v, first, None)
+            else:
+                res = self._consume(od, v, first)
+            self._step += 1
+            return res
+
+        return self._transaction(f"step {self._step}", run)
+
+    # ------------------------------------------------------------------------ transactions
+    def checkpoint(self) -> LocalizerCheckpoint:
+        """The localiser's state now (odometry front end, filter, pose graph, keyframes,
+        poses, counters), for :meth:`rollback`. Every public call that changes the state
+        takes one first and rolls back when it fails, so a caller needs this only to undo a
+        step that succeeded (e.g. when a later stage of its own pipeline fails)."""
+        state = {
+            name: _save(value) for name, value in vars(self).items() if name not in _FIXED_STATE
+        }
+        return LocalizerCheckpoint(id(self), state)
+
+    def rollback(self, saved: LocalizerCheckpoint) -> None:
+        """Return to the state of ``saved``, a :meth:`checkpoint` of this localiser: the same
+        state hash, and the next step gives what it would have given at the checkpoint. The
+        checkpoint stays valid (a rollback can be repeated). Raises
+        :class:`~localization.errors.LocalizationError` for another localiser's checkpoint."""
+        if not isinstance(saved, LocalizerCheckpoint) or saved.owner != id(self):
+            raise LocalizationError("rollback needs a checkpoint of this localiser")
+        for name, entry in saved.state.items():
+            setattr(self, name, _load(entry))
+
+    def _transaction(self, what: str, run: Callable[[], _T]) -> _T:
+        """``run()`` with the state rolled back when it raises. A failure inside the
+        odometry or GTSAM that is not a :class:`LocalizationError` becomes a
+        :class:`StepError` (the original chained), so callers catch one type."""
+        saved = self.checkpoint()
+        try:
+            return run()
+        except BaseException as exc:
+            self.rollback(saved)
+            if isinstance(exc, LocalizationError) or not isinstance(exc, Exception):
+                raise
+            raise StepError(
+                f"{what} failed inside the localiser ({type(exc).__name__}: {exc}); "
+                "its state is as before the call"
+            ) from exc
 
     def _check_motion(self, odometry: ArrayLike) -> FloatArray:
         """The reported motion as (3,) float64; :class:`PoseError` when malformed, not finite
@@ -533,17 +640,25 @@ class Localizer:
         if self._graph is None:
             raise GraphError(f"loop closures need the pose_graph mode, not {self.mode.value}")
         as_covariance(covariance, "loop-closure covariance")
-        before = self._graph.estimate()
-        dec = self._graph.add_loop_closure(i, j, measured, covariance)
-        gnc = self.config.loop.gnc if run_gnc is None else run_gnc
-        if dec.accepted and gnc:
-            self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
-        elif dec.closure_id is not None:
-            self._pending_gnc = True  # parked: the next scheduled batch check reconsiders it
-        return dec, self._correction_since(before, f"external loop closure {i}-{j}")
+        graph = self._graph
+
+        def run() -> tuple[LoopClosureDecision, PoseCorrection | None]:
+            before = graph.estimate()
+            dec = graph.add_loop_closure(i, j, measured, covariance)
+            gnc = self.config.loop.gnc if run_gnc is None else run_gnc
+            if dec.accepted and gnc:
+                graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
+            elif dec.closure_id is not None:
+                self._pending_gnc = True  # parked: the next scheduled batch check reconsiders it
+            return dec, self._correction_since(before, f"external loop closure {i}-{j}")
+
+        return self._transaction(f"loop closure {i}-{j}", run)
 
     def verify_loop_closures(self) -> GncReport:
         """Batch GNC check of every active closure (``pose_graph`` mode)."""
         if self._graph is None:
             raise GraphError(f"loop closures need the pose_graph mode, not {self.mode.value}")
-        return self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
+        graph, chi2 = self._graph, self.config.loop.gnc_inlier_chi2
+        return self._transaction(
+            "loop-closure check", lambda: graph.verify_loop_closures(inlier_chi2=chi2)
+        )

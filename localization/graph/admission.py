@@ -125,10 +125,10 @@ class ClosureAdmission(IsamGraph):
         graph = gtsam.NonlinearFactorGraph()
         graph.add(_robust_closure(i, j, z, cov, k))
         before = self._estimate.view().copy()
-        result = self._isam.update(graph, gtsam.Values())
+        result = self._update(graph, gtsam.Values())
         idx = int(result.getNewFactorsIndices()[0])
         for _ in range(self.extra_updates):
-            self._isam.update()
+            self._update()
         self.loop_closures.append(LoopClosureRecord(i, j, z, cov, k, idx))
         correction = self._correction(before, f"loop closure {i}-{j}")
         return LoopClosureDecision(True, "accepted", d2, k, len(self.loop_closures) - 1, correction)
@@ -171,12 +171,12 @@ class ClosureAdmission(IsamGraph):
         for c in closure_ids:
             rec = self.loop_closures[c]
             graph.add(_robust_closure(rec.i, rec.j, rec.measured, rec.covariance, rec.kernel_k))
-        result = self._isam.update(graph, gtsam.Values())
+        result = self._update(graph, gtsam.Values())
         for c, idx in zip(closure_ids, result.getNewFactorsIndices(), strict=True):
             rec = self.loop_closures[c]
             rec.isam_index, rec.active, rec.parked = int(idx), True, False
         for _ in range(self.extra_updates):
-            self._isam.update()
+            self._update()
 
     def remove_loop_closures(self, closure_ids: list[int]) -> PoseCorrection | None:
         """Remove active loop closures by id from iSAM2; :class:`GraphError` for unknown ids."""
@@ -191,8 +191,8 @@ class ClosureAdmission(IsamGraph):
 
     def _remove(self, closure_ids: list[int]) -> None:
         idx = [self.loop_closures[c].isam_index for c in closure_ids]
-        self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), idx)
+        self._update(gtsam.NonlinearFactorGraph(), gtsam.Values(), idx)
         for _ in range(self.extra_updates):
-            self._isam.update()
+            self._update()
         for c in closure_ids:
             self.loop_closures[c].active = False

@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -53,6 +54,11 @@ class _Rows:
         v.flags.writeable = False
         return v
 
+    def truncate(self, n: int) -> None:
+        """Keep the first ``n`` rows (rows are written only past the filled ones by
+        :meth:`append`, so the kept rows are as they were)."""
+        self._n = min(self._n, int(n))
+
     def replace(self, rows: FloatArray) -> None:
         """Overwrite all rows (in place when they fit, so the spare room is kept)."""
         if rows.shape[1:] != self._buf.shape[1:]:
@@ -87,6 +93,46 @@ def _whitened_max_eig(rel: FloatArray, cov: FloatArray) -> float:
     lc = np.linalg.cholesky(cov)
     w = np.linalg.solve(lc, np.linalg.solve(lc, rel).T)
     return float(np.linalg.eigvalsh(0.5 * (w + w.T)).max())
+
+
+@dataclass(frozen=True)
+class _Update:
+    """One ``ISAM2.update`` call: new factors, new values, indices of factors to remove
+    (all None: a bare ``update()``, one more relinearisation pass)."""
+
+    graph: gtsam.NonlinearFactorGraph | None
+    values: gtsam.Values | None
+    remove: list[int] | None
+
+
+def _apply(isam: gtsam.ISAM2, u: _Update) -> gtsam.ISAM2Result:
+    if u.graph is None:
+        return isam.update()
+    values = u.values if u.values is not None else gtsam.Values()
+    if u.remove is None:
+        return isam.update(u.graph, values)
+    return isam.update(u.graph, values, u.remove)
+
+
+@dataclass(frozen=True)
+class GraphCheckpoint:
+    """A pose graph's state (:meth:`IsamGraph.checkpoint`); opaque to callers."""
+
+    journal: int
+    odometry: int
+    deltas: int
+    chain: int
+    step_covs: int
+    estimate: FloatArray
+    loop_closures: int
+    closure_flags: list[tuple[int, bool, bool, int]]
+    last_drift_ratio: float
+
+
+def _flags(rec: LoopClosureRecord) -> tuple[int, bool, bool, int]:
+    """The fields of a closure record the graph changes after adding it (the measurement,
+    covariance and keys never change): a tuple per record is 10x cheaper than a copy."""
+    return rec.isam_index, rec.active, rec.parked, rec.gnc_rejections
 
 
 class IsamGraph:
@@ -173,7 +219,11 @@ class IsamGraph:
         self.kernel_k_min = kernel_k_min
         self.gate_sigmas = gate_sigmas
         self.correction_threshold = correction_threshold
+        self._params = params
         self._isam = gtsam.ISAM2(params)
+        # every iSAM2 update in order, so a failed step can rebuild the solver as it was: an
+        # ISAM2 copy is O(N) per step (6 ms at 1 000 poses), a replay costs only on failure
+        self._journal: list[_Update] = []
         self._prior_cov = np.diag(np.square(np.asarray(prior_sigmas, dtype=np.float64)))
         self._initial_pose = p0
         self._odometry: list[_Edge] = []  # every factor but the prior and the closures
@@ -185,7 +235,7 @@ class IsamGraph:
         graph.add(gtsam.PriorFactorPose2(0, _pose2(p0), _gaussian(self._prior_cov)))
         values = gtsam.Values()
         values.insert(0, _pose2(p0))
-        self._isam.update(graph, values)
+        self._update(graph, values)
         self._estimate = _Rows(p0.reshape(1, 3))
         self._last_drift_ratio = 0.0
 
@@ -198,6 +248,55 @@ class IsamGraph:
     def n_poses(self) -> int:
         """Number of poses (keys 0 .. n_poses - 1)."""
         return len(self._estimate)
+
+    # ------------------------------------------------------------------- transactions
+    def _update(
+        self,
+        graph: gtsam.NonlinearFactorGraph | None = None,
+        values: gtsam.Values | None = None,
+        remove: list[int] | None = None,
+    ) -> gtsam.ISAM2Result:
+        """``ISAM2.update`` through the journal. The entry is written first: an update that
+        throws half-way has still touched the solver, and :meth:`rollback` must rebuild it."""
+        self._journal.append(_Update(graph, values, remove))
+        return _apply(self._isam, self._journal[-1])
+
+    def checkpoint(self) -> GraphCheckpoint:
+        """The graph's state now, for :meth:`rollback`: lengths of the append-only parts,
+        copies of the parts updated in place (estimates, the closure records' flags). O(N)
+        copies of (N, 3) floats, no copy of the solver."""
+        return GraphCheckpoint(
+            journal=len(self._journal),
+            odometry=len(self._odometry),
+            deltas=len(self._deltas),
+            chain=len(self._chain),
+            step_covs=len(self._step_covs),
+            estimate=self._estimate.view().copy(),
+            loop_closures=len(self.loop_closures),
+            closure_flags=[_flags(r) for r in self.loop_closures],
+            last_drift_ratio=self._last_drift_ratio,
+        )
+
+    def rollback(self, saved: GraphCheckpoint) -> None:
+        """Return to the state of ``saved`` (a :meth:`checkpoint` of this graph, taken since
+        no earlier rollback past it). iSAM2 is rebuilt by replaying its journal only when an
+        update ran since; the replay repeats the same calls in the same order, so the solver
+        is bit for bit the one that made the checkpoint."""
+        if len(self._journal) != saved.journal:
+            del self._journal[saved.journal :]
+            isam = gtsam.ISAM2(self._params)
+            for entry in self._journal:
+                _apply(isam, entry)
+            self._isam = isam
+        del self._odometry[saved.odometry :]
+        del self._deltas[saved.deltas :]
+        self._chain.truncate(saved.chain)
+        self._step_covs.truncate(saved.step_covs)
+        self._estimate.replace(saved.estimate)
+        del self.loop_closures[saved.loop_closures :]
+        for rec, flags in zip(self.loop_closures, saved.closure_flags, strict=True):
+            rec.isam_index, rec.active, rec.parked, rec.gnc_rejections = flags
+        self._last_drift_ratio = saved.last_drift_ratio
 
     @property
     def isam(self) -> gtsam.ISAM2:
@@ -294,7 +393,7 @@ class IsamGraph:
             )
         values = gtsam.Values()
         values.insert(k, _pose2(init))
-        self._isam.update(graph, values)
+        self._update(graph, values)
         self._odometry.extend(edges)
         self._deltas.append(d)
         self._step_covs.append(cov)

@@ -330,12 +330,15 @@ class OnlineRegionMapper:
             "localizer": self.localizer,
             "offset": self._localizer_offset,
             "localizer_steps": getattr(self.localizer, "n_steps", None),
+            "localizer_state": _localizer_checkpoint(self.localizer),
         }
 
     def _restore(self, saved: dict[str, Any]) -> None:
         """Undo a step that failed after its checks. The map is unchanged by a failing
-        ``integrate``; a localiser that already took the step cannot take it back, so it is
-        dropped and the next step starts a fresh one at the last pose (as after a failure)."""
+        ``integrate``; a :class:`~localization.Localizer` that already took the step is
+        rolled back to its checkpoint (the state hash is as before the step). Another
+        localiser cannot take a step back: it is dropped, and the next step starts a fresh
+        one at the last pose (as after a failure)."""
         tr = self.trajectories
         tr.estimate[:] = saved["estimate"]
         del tr.dead_reckoning[saved["dead_reckoning"] :]
@@ -343,6 +346,10 @@ class OnlineRegionMapper:
         del self.events[saved["events"] :]
         self._localizer_offset = saved["offset"]
         loc = saved["localizer"]
+        if saved["localizer_state"] is not None:
+            loc.rollback(saved["localizer_state"])
+            self.localizer = loc
+            return
         moved = loc is not None and getattr(loc, "n_steps", None) != saved["localizer_steps"]
         self.localizer = None if moved else loc
 
@@ -600,6 +607,17 @@ def keeps_keyframes(config: OnlineConfig) -> bool:
     if keep is None:
         return LocalizationMode.resolve(config.localization.mode) is LocalizationMode.POSE_GRAPH
     return bool(keep)
+
+
+def _localizer_checkpoint(loc: Any) -> Any:
+    """A :class:`~localization.Localizer`'s checkpoint; None for no localiser or another
+    kind (imported here: the localiser's module loads gtsam, which ground-truth and odometry
+    runs never need)."""
+    if loc is None:
+        return None
+    from localization.pipeline import Localizer
+
+    return loc.checkpoint() if isinstance(loc, Localizer) else None
 
 
 def localizer_factory(config: OnlineConfig) -> Any:
