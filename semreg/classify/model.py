@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from semreg.classify.backbones import BackboneName, ImageTextBackbone, build_backbone
-from semreg.classify.checkpoint import load_checkpoint, save_checkpoint
-from semreg.errors import ClassifierError
+from semreg.classify.checkpoint import check_weights, load_checkpoint, save_checkpoint
+from semreg.errors import ClassifierError, FormatError
 from semreg.labels import LABELS
 
 __all__ = ["DEFAULT_TAU", "LEVEL_ALIASES", "RegionClassifier", "shipped_checkpoint_path"]
@@ -295,21 +295,26 @@ class RegionClassifier(nn.Module):
     def from_payload(cls, data: dict[str, Any], source: str = "checkpoint") -> RegionClassifier:
         """Rebuild from a checked :meth:`payload` (``meta`` parsed, as
         :func:`~semreg.classify.checkpoint.load_checkpoint` returns it); CPU, eval mode."""
-        backbone = build_backbone(data["backbone"], **data["backbone_config"])
+        try:
+            backbone = build_backbone(data["backbone"], **data["backbone_config"])
+        except Exception as exc:  # an unknown name, bad arguments: the payload's fault
+            raise FormatError(
+                f"{source}: backbone {data['backbone']!r} does not build: {exc}"
+            ) from exc
+        # every name, shape and dtype before a weight is copied (float16: halved shipping)
+        check_weights(backbone.state_dict(), data["state_dict"], source, allow_half=True)
         try:
             backbone.load_state_dict(data["state_dict"])
-        except RuntimeError as exc:
-            raise ClassifierError(
-                f"{source}: weights do not fit the backbone config: {exc}"
-            ) from exc
-        clf = cls(
-            backbone,
-            data["text_features"],
-            data["prompts"],
-            data["text_source"],
-            tau=float(data["tau"]),
-            predict_tau=float(data["predict_tau"]),
-        )
+            clf = cls(
+                backbone,
+                data["text_features"],
+                data["prompts"],
+                data["text_source"],
+                tau=float(data["tau"]),
+                predict_tau=float(data["predict_tau"]),
+            )
+        except (RuntimeError, ClassifierError) as exc:
+            raise FormatError(f"{source}: {exc}") from exc
         clf.meta = dict(data["meta"])
         clf.appearance_version = data["appearance_version"]
         return clf.eval()

@@ -115,11 +115,11 @@ def test_checkpoint_refuses_foreign_files(tmp_path: Path) -> None:
         RegionClassifier.load(tmp_path / "missing.pt")
     with pytest.raises(ClassifierError):
         load_checkpoint(path, expect_backbone="openclip")
-    # weights that do not fit the recorded backbone config
+    # weights that do not fit the recorded backbone config: the file's fault
     bad = dict(data)
     bad["backbone_config"] = {**data["backbone_config"], "embed_dim": 8}
     torch.save(bad, tmp_path / "bad.pt")
-    with pytest.raises(ClassifierError):
+    with pytest.raises(FormatError, match=r"state_dict\.vproj\.weight"):
         RegionClassifier.load(tmp_path / "bad.pt")
     with pytest.raises(ClassifierError):
         save_checkpoint(tmp_path / "x.pt", {"labels": list(LABELS)})
