@@ -62,21 +62,23 @@ def train_cmd(
     out: Annotated[Path, typer.Option(help="run folder (checkpoints, config.json, history)")],
     loss: Annotated[str, typer.Option(help="mscl | infonce")] = "mscl",
     finetune: Annotated[str, typer.Option(help="vproj | both | all")] = "all",
-    epochs: Annotated[int, typer.Option(help="finetuning epochs")] = 20,
-    batch_size: Annotated[int, typer.Option()] = 32,
+    epochs: Annotated[int, typer.Option(help="finetuning epochs", min=1)] = 20,
+    batch_size: Annotated[int, typer.Option(min=1)] = 32,
     lr: Annotated[float, typer.Option()] = 5e-3,
     tau: Annotated[float, typer.Option(help="temperature τ of the loss")] = 0.1,
-    seed: Annotated[int, typer.Option()] = 0,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
     init: Annotated[Path | None, typer.Option(help="start from this classifier checkpoint")] = None,
     pretrain_epochs: Annotated[
-        int, typer.Option(help="self-supervised trunk epochs first (when no --init)")
+        int, typer.Option(help="self-supervised trunk epochs first (when no --init)", min=0)
     ] = 0,
     text_source: Annotated[str, typer.Option(help="minilm | table")] = "minilm",
-    input_size: Annotated[int, typer.Option(help="square image side of the model")] = 64,
-    max_items: Annotated[int | None, typer.Option(help="use at most this many train views")] = None,
+    input_size: Annotated[int, typer.Option(help="square image side of the model", min=16)] = 64,
+    max_items: Annotated[
+        int | None, typer.Option(help="use at most this many train views", min=1)
+    ] = None,
     augment: Annotated[bool, typer.Option(help="crop/flip/colour augmentation")] = True,
     resume: Annotated[bool, typer.Option(help="continue a run in --out")] = False,
-    threads: Annotated[int, typer.Option(help="torch threads (0 = torch default)")] = 1,
+    threads: Annotated[int, typer.Option(help="torch threads (0 = torch default)", min=0)] = 1,
     progress: Annotated[bool, typer.Option(help="show progress bars")] = True,
     export: Annotated[
         Path | None, typer.Option(help="also write the final checkpoint here (e.g. the asset)")
@@ -138,7 +140,7 @@ def eval_cmd(
     ckpt: Annotated[list[Path], typer.Option(help="classifier checkpoint(s); repeat")],
     out: Annotated[Path, typer.Option(help="folder for metrics.json, table.md, PNGs")],
     name: Annotated[list[str] | None, typer.Option(help="row name per --ckpt")] = None,
-    threads: Annotated[int, typer.Option()] = 1,
+    threads: Annotated[int, typer.Option(min=0)] = 1,
 ) -> None:
     """Accuracy on train-val and val (Table II layout), per-class accuracy, confusion PNGs."""
     from semreg.classify.experiments import evaluate_checkpoints
@@ -153,13 +155,13 @@ def compare_cmd(
     data: Annotated[Path, typer.Option(help="dataset folder")],
     out: Annotated[Path, typer.Option(help="results folder")],
     seeds: Annotated[str, typer.Option(help="comma-separated seeds")] = "0,1,2",
-    pretrain_epochs: Annotated[int, typer.Option()] = 6,
-    epochs: Annotated[int, typer.Option(help="finetuning epochs per head run")] = 30,
+    pretrain_epochs: Annotated[int, typer.Option(min=0)] = 6,
+    epochs: Annotated[int, typer.Option(help="finetuning epochs per head run", min=1)] = 30,
     lr: Annotated[float, typer.Option(help="head learning rate")] = 1e-2,
     init: Annotated[Path | None, typer.Option(help="pretrained (zero-shot) checkpoint")] = None,
-    input_size: Annotated[int, typer.Option()] = 64,
-    max_items: Annotated[int | None, typer.Option()] = None,
-    threads: Annotated[int, typer.Option()] = 1,
+    input_size: Annotated[int, typer.Option(min=16)] = 64,
+    max_items: Annotated[int | None, typer.Option(min=1)] = None,
+    threads: Annotated[int, typer.Option(min=0)] = 1,
     progress: Annotated[bool, typer.Option()] = True,
 ) -> None:
     """The seed's Table II rows on held-out val houses: zero-shot, InfoNCE (v.proj),
@@ -193,12 +195,12 @@ def ambiguity_cmd(
     ambiguities: Annotated[str, typer.Option(help="comma-separated; 'default' allowed")] = (
         "0,default,1"
     ),
-    train_houses: Annotated[int, typer.Option()] = 150,
-    val_houses: Annotated[int, typer.Option()] = 40,
-    per_house: Annotated[int, typer.Option()] = 30,
-    epochs: Annotated[int, typer.Option()] = 12,
-    input_size: Annotated[int, typer.Option()] = 64,
-    threads: Annotated[int, typer.Option()] = 1,
+    train_houses: Annotated[int, typer.Option(min=1)] = 150,
+    val_houses: Annotated[int, typer.Option(min=1)] = 40,
+    per_house: Annotated[int, typer.Option(min=1)] = 30,
+    epochs: Annotated[int, typer.Option(min=1)] = 12,
+    input_size: Annotated[int, typer.Option(min=16)] = 64,
+    threads: Annotated[int, typer.Option(min=0)] = 1,
 ) -> None:
     """Single-view val accuracy vs the simulator's ambiguity (views rendered directly)."""
     from semreg.classify.simviews import ambiguity_sweep
@@ -225,8 +227,8 @@ def calibrate_cmd(
     ckpt: Annotated[Path, typer.Option(help="classifier checkpoint, rewritten in place")],
     data: Annotated[Path, typer.Option(help="dataset folder with houses the model never saw")],
     split: Annotated[str, typer.Option(help="split of DATA to calibrate on")] = "train",
-    max_items: Annotated[int | None, typer.Option()] = None,
-    threads: Annotated[int, typer.Option()] = 1,
+    max_items: Annotated[int | None, typer.Option(min=1)] = None,
+    threads: Annotated[int, typer.Option(min=0)] = 1,
 ) -> None:
     """Refit the prediction temperature (NLL) on views of houses held out from training."""
     from semreg.classify.evaluate import calibrate_temperature, evaluate

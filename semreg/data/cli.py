@@ -29,15 +29,17 @@ app = typer.Typer(
 @app.command()
 def build(
     out: Annotated[Path, typer.Option("--out", help="dataset folder (created or resumed)")],
-    houses: Annotated[int, typer.Option("--houses", help="number of house seeds")],
+    houses: Annotated[int, typer.Option("--houses", help="number of house seeds", min=1)],
     split: Annotated[str, typer.Option("--split", help="train or val")] = "train",
-    seed_start: Annotated[int, typer.Option("--seed-start", help="first house seed")] = 0,
+    seed_start: Annotated[int, typer.Option("--seed-start", help="first house seed", min=0)] = 0,
     steps_per_house: Annotated[
-        int, typer.Option("--steps-per-house", help="explorer steps per house")
+        int, typer.Option("--steps-per-house", help="explorer steps per house", min=1)
     ] = 200,
-    image_size: Annotated[int, typer.Option("--image-size", help="square image side")] = 224,
+    image_size: Annotated[
+        int, typer.Option("--image-size", help="square image side", min=16)
+    ] = 224,
     items_per_house: Annotated[
-        int | None, typer.Option("--items-per-house", help="cap on items stored per house")
+        int | None, typer.Option("--items-per-house", help="cap on items stored per house", min=1)
     ] = None,
 ) -> None:
     """Build (or resume) a split: run the explorer in each house and store new views."""
@@ -91,7 +93,9 @@ def stats(
     grid: Annotated[
         Path | None, typer.Option("--grid", help="sample grid PNG (default ROOT/sample_grid.png)")
     ] = None,
-    samples: Annotated[int, typer.Option("--samples", help="images in the sample grid")] = 16,
+    samples: Annotated[
+        int, typer.Option("--samples", help="images in the sample grid", min=1)
+    ] = 16,
 ) -> None:
     """Print counts per split and label, the build rate, and write a sample grid image."""
     from PIL import Image, ImageDraw

@@ -47,13 +47,15 @@ def train(
             "no_features, rgb_only, depth_only, finetuned",
         ),
     ] = "spatial",
-    epochs: Annotated[int, typer.Option("--epochs")] = 4,
-    batch_size: Annotated[int, typer.Option("--batch-size")] = 32,
+    epochs: Annotated[int, typer.Option("--epochs", min=1)] = 4,
+    batch_size: Annotated[int, typer.Option("--batch-size", min=1)] = 32,
     lr: Annotated[float, typer.Option("--lr")] = 2e-3,
     items_per_epoch: Annotated[
-        int | None, typer.Option("--items-per-epoch", help="seeded subset per epoch")
+        int | None, typer.Option("--items-per-epoch", help="seeded subset per epoch", min=1)
     ] = None,
-    image_size: Annotated[int, typer.Option("--image-size", help="square RGB-D input")] = 128,
+    image_size: Annotated[
+        int, typer.Option("--image-size", help="square RGB-D input", min=16)
+    ] = 128,
     trunk_widths: Annotated[
         str | None, typer.Option("--trunk-widths", help="RGB trunk channels, e.g. 16,32,64,96")
     ] = None,
@@ -61,10 +63,10 @@ def train(
         str | None, typer.Option("--topdown-widths", help="top-down UNet channels, e.g. 8,16,32,48")
     ] = None,
     lift_channels: Annotated[
-        int | None, typer.Option("--lift-channels", help="lifted image-feature channels")
+        int | None, typer.Option("--lift-channels", help="lifted image-feature channels", min=1)
     ] = None,
     noise: Annotated[str | None, typer.Option("--noise", help="sensor noise preset")] = None,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
     init: Annotated[
         Path | None, typer.Option("--init", help="start from this checkpoint's weights")
     ] = None,
@@ -72,7 +74,9 @@ def train(
     export: Annotated[
         Path | None, typer.Option("--export", help="also write the final checkpoint here")
     ] = None,
-    threads: Annotated[int, typer.Option("--threads", help="torch threads (0 = default)")] = 0,
+    threads: Annotated[
+        int, typer.Option("--threads", help="torch threads (0 = default)", min=0)
+    ] = 0,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
     """Train a mapper (seeded, resumable; run it under `torchrun` for data parallelism)."""
@@ -123,9 +127,9 @@ def evaluate(
     projection: Annotated[
         bool, typer.Option("--projection/--no-projection", help="add the projection row")
     ] = True,
-    max_items: Annotated[int | None, typer.Option("--max-items")] = None,
+    max_items: Annotated[int | None, typer.Option("--max-items", min=1)] = None,
     out: Annotated[Path | None, typer.Option("--out", help="write results.json here")] = None,
-    threads: Annotated[int, typer.Option("--threads")] = 0,
+    threads: Annotated[int, typer.Option("--threads", min=0)] = 0,
 ) -> None:
     """Offline metrics (pixel accuracy, mIoU, occupancy IoU on visible cells)."""
     from semreg.errors import MapperError
@@ -181,9 +185,9 @@ def export(
 @app.command()
 def compare(
     out: Annotated[Path, typer.Option("--out", help="output folder (one JSON per house)")],
-    houses: Annotated[int, typer.Option("--houses", help="number of house seeds")] = 20,
-    seed_start: Annotated[int, typer.Option("--seed-start", help="first house seed")] = 1100,
-    steps: Annotated[int, typer.Option("--steps")] = 500,
+    houses: Annotated[int, typer.Option("--houses", help="number of house seeds", min=1)] = 20,
+    seed_start: Annotated[int, typer.Option("--seed-start", help="first house seed", min=0)] = 1100,
+    steps: Annotated[int, typer.Option("--steps", min=1)] = 500,
     mapper: Annotated[
         str, typer.Option("--mapper", help="'embedded' or a checkpoint")
     ] = "embedded",
@@ -191,7 +195,7 @@ def compare(
         list[str] | None, typer.Option("--fusion", help="fusion strategy (repeatable)")
     ] = None,
     resume: Annotated[bool, typer.Option("--resume/--no-resume")] = False,
-    threads: Annotated[int, typer.Option("--threads")] = 1,
+    threads: Annotated[int, typer.Option("--threads", min=0)] = 1,
 ) -> None:
     """Online comparison on identical episodes: mapper vs projection, scene classifier,
     object oracle and room-label oracle (clean sensors, ground-truth pose)."""
@@ -217,11 +221,11 @@ def ablate(
         str, typer.Option("--variants", help="comma-separated ablation names (default all)")
     ] = "",
     seeds: Annotated[str, typer.Option("--seeds", help="comma-separated seeds")] = "0,1,2",
-    epochs: Annotated[int, typer.Option("--epochs")] = 1,
-    items_per_epoch: Annotated[int, typer.Option("--items-per-epoch")] = 2000,
+    epochs: Annotated[int, typer.Option("--epochs", min=1)] = 1,
+    items_per_epoch: Annotated[int, typer.Option("--items-per-epoch", min=1)] = 2000,
     split: Annotated[str, typer.Option("--split")] = "val",
-    max_items: Annotated[int, typer.Option("--max-items", help="evaluated items")] = 800,
-    threads: Annotated[int, typer.Option("--threads")] = 1,
+    max_items: Annotated[int, typer.Option("--max-items", help="evaluated items", min=1)] = 800,
+    threads: Annotated[int, typer.Option("--threads", min=0)] = 1,
 ) -> None:
     """Tables III/IV: every variant × seed trained with one budget, scored on held-out houses."""
     from semreg.mapper.config import ABLATIONS, TrainConfig

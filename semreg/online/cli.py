@@ -44,7 +44,7 @@ def map_command(
         Path, typer.Option("--out", help="Output folder (refused if it already holds a run).")
     ],
     house_seed: Annotated[
-        int | None, typer.Option("--house-seed", help="Seed of the simulated house.")
+        int | None, typer.Option("--house-seed", help="Seed of the simulated house.", min=0)
     ] = None,
     bag: Annotated[
         Path | None,
@@ -198,7 +198,7 @@ def demo_command(
     ] = 128,
     house_seed: Annotated[
         int | None,
-        typer.Option("--house-seed", help="House seed (default: a validation-range house)."),
+        typer.Option("--house-seed", help="House seed (default: a validation-range house).", min=0),
     ] = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace a previous demo run in --out.")
