@@ -1,7 +1,8 @@
 """Cost of the transactional ``Localizer.step``: the checkpoint every step takes (so that a
 failure inside the odometry or GTSAM can be rolled back) against the step itself, on 224²
 depth, one core, ``pose_graph`` mode, each registration backend; and the cost of one
-rollback that must rebuild iSAM2 from its journal.
+rollback that must rebuild iSAM2 from its journal. Times are CPU time of this thread
+(``time.thread_time``), so a shared, loaded machine does not inflate them.
 
 Frames come from the embedded house simulator (``semreg.sim``, ``seed_noisy``).
 
@@ -30,7 +31,7 @@ def main(argv: list[str] | None = None) -> None:
 
     rec = record_episode("seed_noisy", 3, args.steps - 1, 224)
     print(f"semreg.sim house 3, seed_noisy, {args.steps} steps at 224², one core")
-    print("backend | step ms (median) | checkpoint ms (median, last 50) | ratio | rollback ms")
+    print("backend | step CPU ms (median, last 50) | checkpoint CPU ms | ratio | rollback CPU ms")
     planar = {
         "icp": {"backend": "planar"},
         "planar": PLANAR_SETTING,
@@ -41,18 +42,18 @@ def main(argv: list[str] | None = None) -> None:
         loc = Localizer(cfg, rec.camera)
         steps, cps = [], []
         for k, d in enumerate(rec.depth):
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             loc.checkpoint()
-            t1 = time.perf_counter()
+            t1 = time.thread_time()
             loc.step(d, rec.odometry[k])  # takes its own checkpoint too
-            t2 = time.perf_counter()
+            t2 = time.thread_time()
             cps.append(t1 - t0)
             steps.append(t2 - t1)
         saved = loc.checkpoint()
         loc.step(rec.depth[-1], np.zeros(3))  # one more step: the graph's solver moves on
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         loc.rollback(saved)  # replays the iSAM2 journal
-        rb = time.perf_counter() - t0
+        rb = time.thread_time() - t0
         step_ms = 1e3 * float(np.median(steps[-50:]))
         cp_ms = 1e3 * float(np.median(cps[-50:]))
         print(f"{name} | {step_ms:.2f} | {cp_ms:.3f} | {cp_ms / step_ms:.3f} | {1e3 * rb:.1f}")
