@@ -55,10 +55,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from localization._copying import deepcopy_sharing
 from localization.errors import LocalizationConfigError
 from localization.geometry import as_pose, se2_between, se2_compose, wrap_angle
 
@@ -174,6 +176,10 @@ def _robust_sigma(x: FloatArray) -> float:
 
 class OdometerCalibration:
     """The online calibration of one odometer (module docstring)."""
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> OdometerCalibration:
+        # the sample pairs are appended and dropped, never changed in place
+        return deepcopy_sharing(self, memo, frozenset({"_pairs"}))
 
     def __init__(self, params: CalibrationParams | None = None) -> None:
         self.params = params or CalibrationParams()

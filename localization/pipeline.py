@@ -178,7 +178,9 @@ def make_loop_params(config: LocalizerConfig) -> LoopClosureParams:
 _T = TypeVar("_T")
 
 #: Localiser attributes no call changes: left out of checkpoints.
-_FIXED_STATE = frozenset({"config", "camera", "mode", "_initial", "_noise", "_loop_params"})
+_FIXED_STATE = frozenset(
+    {"config", "camera", "mode", "_initial", "_noise", "_loop_params", "_last_checkpoint"}
+)
 
 
 @runtime_checkable
@@ -279,6 +281,7 @@ class Localizer:
         self._last_gnc = -(10**9)
         self._cov = np.diag([1e-6, 1e-6, 1e-6])
         self._step = 0
+        self._last_checkpoint: LocalizerCheckpoint | None = None
 
     # --------------------------------------------------------------------------- accessors
     @property
@@ -387,7 +390,7 @@ class Localizer:
         :class:`StepError` (the original chained), so callers catch one type."""
         saved = self.checkpoint()
         try:
-            return run()
+            result = run()
         except BaseException as exc:
             self.rollback(saved)
             if isinstance(exc, LocalizationError) or not isinstance(exc, Exception):
@@ -396,6 +399,15 @@ class Localizer:
                 f"{what} failed inside the localiser ({type(exc).__name__}: {exc}); "
                 "its state is as before the call"
             ) from exc
+        self._last_checkpoint = saved
+        return result
+
+    @property
+    def last_checkpoint(self) -> LocalizerCheckpoint | None:
+        """The checkpoint taken before the latest call that succeeded (None before any):
+        ``rollback(last_checkpoint)`` undoes that call, so a caller whose own later stage
+        fails needs no checkpoint of its own (one per step is enough)."""
+        return self._last_checkpoint
 
     def _check_motion(self, odometry: ArrayLike) -> FloatArray:
         """The reported motion as (3,) float64; :class:`PoseError` when malformed, not finite

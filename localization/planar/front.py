@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from localization._copying import deepcopy_sharing
 from localization.calibration import CalibrationParams, OdometerCalibration
 from localization.consistency import CHI2_3DOF_999
 from localization.errors import DepthError, LocalizationConfigError
@@ -82,6 +84,11 @@ class PlanarScanOdometry:
             point-to-line cost wins), so scenes where 3-D structure off the vertical
             surfaces guides registration still benefit from it. None = prior only.
     """
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> PlanarScanOdometry:
+        # keyframes (pose, scan, frame) and the (points, normals, tree) map are replaced or
+        # appended, never changed in place: a checkpoint shares them
+        return deepcopy_sharing(self, memo, frozenset({"_keyframes", "_map"}))
 
     def __init__(
         self,

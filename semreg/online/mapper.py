@@ -330,7 +330,6 @@ class OnlineRegionMapper:
             "localizer": self.localizer,
             "offset": self._localizer_offset,
             "localizer_steps": getattr(self.localizer, "n_steps", None),
-            "localizer_state": _localizer_checkpoint(self.localizer),
         }
 
     def _restore(self, saved: dict[str, Any]) -> None:
@@ -346,8 +345,10 @@ class OnlineRegionMapper:
         del self.events[saved["events"] :]
         self._localizer_offset = saved["offset"]
         loc = saved["localizer"]
-        if saved["localizer_state"] is not None:
-            loc.rollback(saved["localizer_state"])
+        if _is_localizer(loc):
+            # it rolled itself back if its own step failed; a step it took is undone here
+            if loc.n_steps != saved["localizer_steps"]:
+                loc.rollback(loc.last_checkpoint)
             self.localizer = loc
             return
         moved = loc is not None and getattr(loc, "n_steps", None) != saved["localizer_steps"]
@@ -609,15 +610,14 @@ def keeps_keyframes(config: OnlineConfig) -> bool:
     return bool(keep)
 
 
-def _localizer_checkpoint(loc: Any) -> Any:
-    """A :class:`~localization.Localizer`'s checkpoint; None for no localiser or another
-    kind (imported here: the localiser's module loads gtsam, which ground-truth and odometry
-    runs never need)."""
+def _is_localizer(loc: Any) -> bool:
+    """Whether ``loc`` is a :class:`~localization.Localizer` (imported here: its module
+    loads gtsam, which ground-truth and odometry runs never need)."""
     if loc is None:
-        return None
+        return False
     from localization.pipeline import Localizer
 
-    return loc.checkpoint() if isinstance(loc, Localizer) else None
+    return isinstance(loc, Localizer)
 
 
 def localizer_factory(config: OnlineConfig) -> Any:

@@ -126,9 +126,20 @@ def _feed_value(h: Any, value: Any, seen: set[int]) -> None:
                 _feed_state(h, v, seen)
 
 
-#: Lazily built search trees: caches, not state (a rollback may drop them).
+#: Not fed: lazily built search trees (caches a rollback may drop), solver objects (fed by
+#: what they say, below) and the localiser's record of its previous state.
 _CACHES = frozenset(
-    {"_trees", "_scan_trees", "_tree", "_isam", "_journal", "_params", "_kiss", "_kiss_points"}
+    {
+        "_trees",
+        "_scan_trees",
+        "_tree",
+        "_isam",
+        "_journal",
+        "_params",
+        "_kiss",
+        "_kiss_points",
+        "_last_checkpoint",
+    }
 )
 
 
