@@ -314,7 +314,10 @@ class Localizer:
 
         Raises :class:`~localization.errors.DepthError` (wrong shape, NaN/inf, no valid
         return), :class:`~localization.errors.PoseError` (bad odometry, or a step beyond
-        ``config.limits``) before any state changes.
+        ``config.limits``) before any state changes. A failure after the checks (inside the
+        odometry, the keyframe store or GTSAM) is rolled back first, so the localiser is as
+        it was; it is re-raised as :class:`~localization.errors.StepError` unless it is a
+        ``LocalizationError`` already.
         """
         u = self._check_motion(odometry)
         if depth is not None:
