@@ -18,6 +18,7 @@ estimate (index = step).
 from __future__ import annotations
 
 import copy
+import functools
 import logging
 import math
 from collections.abc import Callable
@@ -230,6 +231,32 @@ def _load(entry: tuple[str, Any, Any]) -> Any:
     return saved
 
 
+def _transactional(method: Callable[..., _T]) -> Callable[..., _T]:
+    """A :class:`Localizer` method run as a transaction: a checkpoint first, a rollback when
+    it raises. A failure inside the odometry or GTSAM that is not a
+    :class:`LocalizationError` becomes a :class:`StepError` (the original chained), so
+    callers catch one type; anything else (an interrupt) is re-raised after the rollback.
+    Wrapping the whole method keeps each method's body as the modes define it."""
+
+    @functools.wraps(method)
+    def run(self: Localizer, *args: Any, **kwargs: Any) -> _T:
+        saved = self.checkpoint()
+        try:
+            result = method(self, *args, **kwargs)
+        except BaseException as exc:
+            self.rollback(saved)
+            if isinstance(exc, LocalizationError) or not isinstance(exc, Exception):
+                raise
+            raise StepError(
+                f"{method.__name__} at step {self._step} failed inside the localiser "
+                f"({type(exc).__name__}: {exc}); its state is as before the call"
+            ) from exc
+        self._last_checkpoint = saved
+        return result
+
+    return run
+
+
 # ------------------------------------------------------------------------------------- front
 #: (m, rad): an odometry-chain guess this far from the estimate's is worth its own attempt.
 CHAIN_GUESS_TOLERANCE = (0.2, 0.1)
@@ -303,6 +330,7 @@ class Localizer:
         return np.array(self._poses).reshape(-1, 3)
 
     # ------------------------------------------------------------------------------- step
+    @_transactional
     def step(self, depth: ArrayLike | None, odometry: ArrayLike) -> StepResult:
         """Process one observation.
 
@@ -327,9 +355,6 @@ class Localizer:
                 raise DepthError("depth has no valid return inside the range limits")
         else:
             d = None
-        return self._transaction(f"step {self._step}", lambda: self._step_checked(d, u))
-
-    def _step_checked(self, d: NDArray[np.float32] | None, u: FloatArray) -> StepResult:
         first = self._step == 0
         if first:
             u = np.zeros(3)
@@ -342,6 +367,7 @@ class Localizer:
         self._step += 1
         return res
 
+    @_transactional
     def step_odometry(self, od: OdometryStep, odometry: ArrayLike) -> StepResult:
         """Process one step whose ICP odometry was computed elsewhere (e.g. one
         :class:`KissIcpOdometry` run replayed into several estimators). ``od`` must come from
@@ -353,18 +379,15 @@ class Localizer:
         pts = np.asarray(od.points)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise PoseError(f"od.points must be (N, 3), got {pts.shape}")
-
-        def run() -> StepResult:
-            first = self._step == 0
-            v = np.zeros(3) if first else u
-            if self.mode is LocalizationMode.ODOMETRY:
-                res = self._step_dead_reckoning(v, first, None)
-            else:
-                res = self._consume(od, v, first)
-            self._step += 1
-            return res
-
-        return self._transaction(f"step {self._step}", run)
+        first = self._step == 0
+        if first:
+            u = np.zeros(3)
+        if self.mode is LocalizationMode.ODOMETRY:
+            res = self._step_dead_reckoning(u, first, None)
+        else:
+            res = self._consume(od, u, first)
+        self._step += 1
+        return res
 
     # ------------------------------------------------------------------------ transactions
     def checkpoint(self) -> LocalizerCheckpoint:
@@ -386,24 +409,6 @@ class Localizer:
             raise LocalizationError("rollback needs a checkpoint of this localiser")
         for name, entry in saved.state.items():
             setattr(self, name, _load(entry))
-
-    def _transaction(self, what: str, run: Callable[[], _T]) -> _T:
-        """``run()`` with the state rolled back when it raises. A failure inside the
-        odometry or GTSAM that is not a :class:`LocalizationError` becomes a
-        :class:`StepError` (the original chained), so callers catch one type."""
-        saved = self.checkpoint()
-        try:
-            result = run()
-        except BaseException as exc:
-            self.rollback(saved)
-            if isinstance(exc, LocalizationError) or not isinstance(exc, Exception):
-                raise
-            raise StepError(
-                f"{what} failed inside the localiser ({type(exc).__name__}: {exc}); "
-                "its state is as before the call"
-            ) from exc
-        self._last_checkpoint = saved
-        return result
 
     @property
     def last_checkpoint(self) -> LocalizerCheckpoint | None:
@@ -641,6 +646,7 @@ class Localizer:
         return PoseCorrection(after, float(shift.max()), moved.astype(np.int64), reason)
 
     # ------------------------------------------------------------------------ graph extras
+    @_transactional
     def add_loop_closure(
         self,
         i: int,
@@ -655,25 +661,18 @@ class Localizer:
         if self._graph is None:
             raise GraphError(f"loop closures need the pose_graph mode, not {self.mode.value}")
         as_covariance(covariance, "loop-closure covariance")
-        graph = self._graph
+        before = self._graph.estimate()
+        dec = self._graph.add_loop_closure(i, j, measured, covariance)
+        gnc = self.config.loop.gnc if run_gnc is None else run_gnc
+        if dec.accepted and gnc:
+            self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
+        elif dec.closure_id is not None:
+            self._pending_gnc = True  # parked: the next scheduled batch check reconsiders it
+        return dec, self._correction_since(before, f"external loop closure {i}-{j}")
 
-        def run() -> tuple[LoopClosureDecision, PoseCorrection | None]:
-            before = graph.estimate()
-            dec = graph.add_loop_closure(i, j, measured, covariance)
-            gnc = self.config.loop.gnc if run_gnc is None else run_gnc
-            if dec.accepted and gnc:
-                graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
-            elif dec.closure_id is not None:
-                self._pending_gnc = True  # parked: the next scheduled batch check reconsiders it
-            return dec, self._correction_since(before, f"external loop closure {i}-{j}")
-
-        return self._transaction(f"loop closure {i}-{j}", run)
-
+    @_transactional
     def verify_loop_closures(self) -> GncReport:
         """Batch GNC check of every active closure (``pose_graph`` mode)."""
         if self._graph is None:
             raise GraphError(f"loop closures need the pose_graph mode, not {self.mode.value}")
-        graph, chi2 = self._graph, self.config.loop.gnc_inlier_chi2
-        return self._transaction(
-            "loop-closure check", lambda: graph.verify_loop_closures(inlier_chi2=chi2)
-        )
+        return self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
