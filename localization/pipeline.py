@@ -17,13 +17,9 @@ estimate (index = step).
 
 from __future__ import annotations
 
-import copy
-import functools
 import logging
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,14 +32,7 @@ from localization.config import (
     _loop_params,
     _planar_params,
 )
-from localization.errors import (
-    DepthError,
-    GraphError,
-    LocalizationConfigError,
-    LocalizationError,
-    PoseError,
-    StepError,
-)
+from localization.errors import DepthError, GraphError, LocalizationConfigError, PoseError
 from localization.filter import UkfFilter
 from localization.geometry import (
     CameraModel,
@@ -67,6 +56,7 @@ from localization.odometry import (
     OdometryStep,
 )
 from localization.planar import PlanarScanOdometry
+from localization.transaction import LocalizerCheckpoint, checkpoint_of, rollback_to, transactional
 
 logger = logging.getLogger(__name__)
 
@@ -175,88 +165,6 @@ def make_loop_params(config: LocalizerConfig) -> LoopClosureParams:
     return _loop_params(config.loop)
 
 
-# ------------------------------------------------------------------------------ checkpoints
-_T = TypeVar("_T")
-
-#: Localiser attributes no call changes: left out of checkpoints.
-_FIXED_STATE = frozenset(
-    {"config", "camera", "mode", "_initial", "_noise", "_loop_params", "_last_checkpoint"}
-)
-
-
-@runtime_checkable
-class Transactional(Protocol):
-    """A component that checkpoints itself more cheaply than a deep copy (the pose graph:
-    its solver cannot be copied in O(1); the keyframe store: it shares its clouds)."""
-
-    def checkpoint(self) -> Any: ...
-
-    def rollback(self, saved: Any) -> None: ...
-
-
-@dataclass(frozen=True)
-class LocalizerCheckpoint:
-    """A :class:`Localizer`'s state (:meth:`Localizer.checkpoint`); opaque to callers."""
-
-    owner: int
-    state: dict[str, tuple[str, Any, Any]]
-
-
-def _save(value: Any) -> tuple[str, Any, Any]:
-    """(how, object, saved) for one attribute. Lists are copied one level: a step appends
-    new poses and never changes one in place."""
-    if isinstance(value, Transactional):
-        return "own", value, value.checkpoint()
-    if isinstance(value, list):
-        return "list", None, list(value)
-    if isinstance(value, np.ndarray):
-        return "array", None, value.copy()
-    if value is None or isinstance(value, bool | int | float | str):
-        return "value", None, value
-    return "deep", None, copy.deepcopy(value)
-
-
-def _load(entry: tuple[str, Any, Any]) -> Any:
-    """The attribute's value restored from :func:`_save`'s entry (which stays reusable)."""
-    how, obj, saved = entry
-    if how == "own":
-        obj.rollback(saved)
-        return obj
-    if how == "list":
-        return list(saved)
-    if how == "array":
-        return saved.copy()
-    if how == "deep":
-        return copy.deepcopy(saved)
-    return saved
-
-
-def _transactional(method: Callable[..., _T]) -> Callable[..., _T]:
-    """A :class:`Localizer` method run as a transaction: a checkpoint first, a rollback when
-    it raises. A failure inside the odometry or GTSAM that is not a
-    :class:`LocalizationError` becomes a :class:`StepError` (the original chained), so
-    callers catch one type; anything else (an interrupt) is re-raised after the rollback.
-    Wrapping the whole method keeps each method's body as the modes define it."""
-
-    @functools.wraps(method)
-    def run(self: Localizer, *args: Any, **kwargs: Any) -> _T:
-        saved = self.checkpoint()
-        try:
-            result = method(self, *args, **kwargs)
-        except BaseException as exc:
-            self.rollback(saved)
-            if isinstance(exc, LocalizationError) or not isinstance(exc, Exception):
-                raise
-            raise StepError(
-                f"{method.__name__} at step {self._step} failed inside the localiser "
-                f"({type(exc).__name__}: {exc}); its state is as before the call"
-            ) from exc
-        self._last_checkpoint = saved
-        return result
-
-    return run
-
-
 # ------------------------------------------------------------------------------------- front
 #: (m, rad): an odometry-chain guess this far from the estimate's is worth its own attempt.
 CHAIN_GUESS_TOLERANCE = (0.2, 0.1)
@@ -330,7 +238,7 @@ class Localizer:
         return np.array(self._poses).reshape(-1, 3)
 
     # ------------------------------------------------------------------------------- step
-    @_transactional
+    @transactional
     def step(self, depth: ArrayLike | None, odometry: ArrayLike) -> StepResult:
         """Process one observation.
 
@@ -367,7 +275,7 @@ class Localizer:
         self._step += 1
         return res
 
-    @_transactional
+    @transactional
     def step_odometry(self, od: OdometryStep, odometry: ArrayLike) -> StepResult:
         """Process one step whose ICP odometry was computed elsewhere (e.g. one
         :class:`KissIcpOdometry` run replayed into several estimators). ``od`` must come from
@@ -395,20 +303,14 @@ class Localizer:
         poses, counters), for :meth:`rollback`. Every public call that changes the state
         takes one first and rolls back when it fails, so a caller needs this only to undo a
         step that succeeded (e.g. when a later stage of its own pipeline fails)."""
-        state = {
-            name: _save(value) for name, value in vars(self).items() if name not in _FIXED_STATE
-        }
-        return LocalizerCheckpoint(id(self), state)
+        return checkpoint_of(self)
 
     def rollback(self, saved: LocalizerCheckpoint) -> None:
         """Return to the state of ``saved``, a :meth:`checkpoint` of this localiser: the same
         state hash, and the next step gives what it would have given at the checkpoint. The
         checkpoint stays valid (a rollback can be repeated). Raises
         :class:`~localization.errors.LocalizationError` for another localiser's checkpoint."""
-        if not isinstance(saved, LocalizerCheckpoint) or saved.owner != id(self):
-            raise LocalizationError("rollback needs a checkpoint of this localiser")
-        for name, entry in saved.state.items():
-            setattr(self, name, _load(entry))
+        rollback_to(self, saved)
 
     @property
     def last_checkpoint(self) -> LocalizerCheckpoint | None:
@@ -646,7 +548,7 @@ class Localizer:
         return PoseCorrection(after, float(shift.max()), moved.astype(np.int64), reason)
 
     # ------------------------------------------------------------------------ graph extras
-    @_transactional
+    @transactional
     def add_loop_closure(
         self,
         i: int,
@@ -670,7 +572,7 @@ class Localizer:
             self._pending_gnc = True  # parked: the next scheduled batch check reconsiders it
         return dec, self._correction_since(before, f"external loop closure {i}-{j}")
 
-    @_transactional
+    @transactional
     def verify_loop_closures(self) -> GncReport:
         """Batch GNC check of every active closure (``pose_graph`` mode)."""
         if self._graph is None:
