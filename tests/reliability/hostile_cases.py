@@ -645,15 +645,40 @@ def outcome(c: Case) -> str:
         return "accepted"
 
 
+def _compact_rows(results: list[tuple[str, str, str, str]]) -> list[str]:
+    """Table rows; a kind tried on both checkpoint kinds with one outcome is one row."""
+    both: dict[tuple[str, str, str], set[str]] = {}
+    for area, kind, got, mark in results:
+        if area.endswith(" checkpoint"):
+            both.setdefault((kind, got, mark), set()).add(area)
+    rows, done = [], set()
+    for area, kind, got, mark in results:
+        areas = both.get((kind, got, mark), set())
+        if len(areas) > 1:
+            if (kind, got, mark) in done:
+                continue
+            done.add((kind, got, mark))
+            area = "classifier + mapper checkpoint"
+        rows.append(f"| {area} | {kind} | `{got}`{mark} |")
+    return rows
+
+
 def main() -> None:
     """Run every case and write the table to ``docs/results/reliability.md``."""
-    rows, ok = [], 0
+    results, ok = [], 0
     for c in CASES:
         got = outcome(c)
         ok += got == c.expected
-        mark = "as required" if got == c.expected else f"**expected {c.expected}**"
-        rows.append(f"| {c.area} | {c.kind} | `{got}` | {mark} |")
-        print(rows[-1], flush=True)
+        mark = "" if got == c.expected else f" **expected {c.expected}**"
+        results.append((c.area, c.kind, got, mark))
+        print(results[-1], flush=True)
+    rows = _compact_rows(results)
+    areas: dict[str, list[int]] = {}
+    for area, _kind, _got, mark in results:
+        n = areas.setdefault(area, [0, 0])
+        n[0] += 1
+        n[1] += not mark
+    summary = [f"| {a} | {n} | {good} |" for a, (n, good) in areas.items()]
     text = "\n".join(
         [
             "# Hostile input: bad-input kinds and outcomes",
@@ -681,8 +706,12 @@ def main() -> None:
             "to a run without the fault; every command's number options refuse a word and a "
             "value below their minimum in one line (`test_rel_cli.py`).",
             "",
-            "| area | bad input | outcome | |",
-            "| --- | --- | --- | --- |",
+            "| area | kinds | with the required outcome |",
+            "| --- | --- | --- |",
+            *summary,
+            "",
+            "| area | bad input | outcome (the required one unless marked) |",
+            "| --- | --- | --- |",
             *rows,
             "",
         ]
