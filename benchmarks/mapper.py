@@ -9,6 +9,7 @@ Run: ``.venv/bin/python benchmarks/mapper.py [--quick]``. Targets: mapper forwar
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import time
 from collections.abc import Sequence
@@ -17,14 +18,20 @@ from typing import Any
 import numpy as np
 
 
-def _median_ms(fn: Any, repeats: int) -> float:
+def _median_ms(fn: Any, repeats: int, clock: Any = time.perf_counter) -> float:
     fn()
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(clock() - t)
     return 1000.0 * statistics.median(times)
+
+
+def _cpu_ms(fn: Any, repeats: int) -> float:
+    """Median CPU time of one thread (less sensitive than wall time to other processes
+    sharing the core)."""
+    return _median_ms(fn, repeats, time.process_time)
 
 
 def _mapper(size: int) -> tuple[Any, str]:
@@ -64,11 +71,28 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     proj = ProjectionMapper(Intrinsics.from_hfov(size, size, 90.0))
     t_neural = _median_ms(lambda: neural(rgb, depth, proba), repeats)
     t_proj = _median_ms(lambda: proj(rgb, depth, proba), repeats)
+    c_neural = _cpu_ms(lambda: neural(rgb, depth, proba), repeats)
+    c_proj = _cpu_ms(lambda: proj(rgb, depth, proba), repeats)
+    # The inference layout, against the same network kept in NCHW, in the same run.
+    nhwc = neural.net
+    nchw = copy.deepcopy(nhwc)
+    for param in nchw.parameters():
+        param.data = param.data.contiguous()
+
+    def with_net(net: Any) -> float:
+        neural.net = net
+        return _cpu_ms(lambda: neural(rgb, depth, proba), repeats)
+
+    c_nchw, c_nhwc = with_net(nchw), with_net(nhwc)
     print(f"ego mapper forward, {size}² frame, one thread ({which}), median of {repeats}:")
-    print("| mapper | ms / frame | ratio to projection_soft |")
-    print("| --- | --- | --- |")
-    print(f"| neural | {t_neural:.1f} | {t_neural / t_proj:.1f} |")
-    print(f"| projection_soft | {t_proj:.1f} | 1.0 |")
+    print("| mapper | wall ms / frame | CPU ms / frame | CPU ratio to projection_soft |")
+    print("| --- | --- | --- | --- |")
+    print(f"| neural | {t_neural:.1f} | {c_neural:.1f} | {c_neural / c_proj:.1f} |")
+    print(f"| projection_soft | {t_proj:.1f} | {c_proj:.1f} | 1.0 |")
+    print(
+        f"inference layout: channels-last {c_nhwc:.1f} CPU ms vs NCHW {c_nchw:.1f} "
+        f"(ratio {c_nchw / c_nhwc:.2f})"
+    )
 
     # Training throughput: forward + backward + AdamW step on a batch of 32.
     from semreg.mapper import MapperConfig, RegionMapperNet
@@ -110,13 +134,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         )
         rows.append((ego, res.steps_per_second, res.timing_shares()))
     print(f"\nonline step (pose graph, {size}², {steps} steps, one thread):")
-    print("| ego mapper | steps/s | share map | share localise |")
-    print("| --- | --- | --- | --- |")
+    print("| ego mapper | steps/s | share classify | share map | share localise |")
+    print("| --- | --- | --- | --- | --- |")
     for ego, sps, share in rows:
-        print(f"| {ego} | {sps:.1f} | {share.get('map', 0):.2f} | {share.get('localise', 0):.2f} |")
+        print(
+            f"| {ego} | {sps:.1f} | {share.get('classify', 0):.2f} | {share.get('map', 0):.2f} "
+            f"| {share.get('localise', 0):.2f} |"
+        )
     return {
         "neural_ms": t_neural,
         "projection_ms": t_proj,
+        "neural_cpu_ms": c_neural,
+        "layout_ratio": c_nchw / c_nhwc,
         "train_samples_per_s": rate,
         "online": {ego: sps for ego, sps, _ in rows},
     }

@@ -174,6 +174,23 @@ class RegionMapperNet(nn.Module):
     def forward(self, rgb: Tensor, depth: Tensor) -> tuple[Tensor, Tensor]:
         """rgb (B, 3, S, S) float in [0, 1], depth (B, 1, S, S) metres (0 = no return) →
         ``(geometry, regions)`` logits (B, 2, L, L) (occupancy, explored) and (B, C, L, L)."""
+        geometry, regions, _ = self.run(rgb, depth)
+        return geometry, regions
+
+    def classifier_tower(self, rgb: Tensor) -> dict[str, Tensor]:
+        """The injected classifier's levels for rgb (B, 3, S, S) in [0, 1] (the spatial
+        levels and ``"embedding"`` (B, E) unit rows), to hand back to :meth:`run` so one
+        tower pass serves both the frame's distribution and the map."""
+        if self.classifier is None:
+            raise MapperError("this mapper injects no classifier features")
+        return self._classifier_levels(self.classifier, rgb, grad=self._finetuning())
+
+    def run(
+        self, rgb: Tensor, depth: Tensor, tower: dict[str, Tensor] | None = None
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
+        """:meth:`forward` plus the depth top-down explored channel (B, L, L) the depth
+        branch lifted (None without depth), so callers need not lift the depth twice;
+        ``tower`` is :meth:`classifier_tower` of the same ``rgb``, reused when given."""
         cfg, grid = self.config, self.grid
         S = cfg.image_size
         if rgb.ndim != 4 or rgb.shape[1:] != (3, S, S):
@@ -184,17 +201,20 @@ class RegionMapperNet(nn.Module):
         d_lv: list[Tensor] | None = None
         r_lv: list[Tensor] | None = None
         c_lv: list[Tensor | None] = [None, None, None, None]
+        td_explored: Tensor | None = None
         if self.depth_enc is not None:
             flat, height, valid = depth_cells(
                 depth[:, 0], self.rays1, grid, self.camera_height, cfg.max_depth, pitch=self.pitch
             )
-            d_lv = self.depth_enc(topdown_depth(flat, height, valid, grid, band))
+            td = topdown_depth(flat, height, valid, grid, band)
+            td_explored = grid.crop(td[:, 1])
+            d_lv = self.depth_enc(td)
         if self.trunk is not None:
             assert self.img_proj is not None and self.rgb_enc is not None
             s4, s8 = self.trunk((rgb - self.mean) / self.std)
             s8u = F.interpolate(s8, size=s4.shape[-2:], mode="bilinear", align_corners=False)
             img = self.img_proj(torch.cat([s4, s8u], dim=1))
-            cls_img = self._spatial_features(rgb, s4.shape[-2:])
+            cls_img = self._spatial_features(rgb, s4.shape[-2:], tower)
             if cfg.uses_depth:
                 flat2, _, valid2 = depth_cells(
                     depth[:, 0, ::2, ::2],
@@ -237,7 +257,7 @@ class RegionMapperNet(nn.Module):
             if cls_td is not None and self.cls_enc is not None:
                 c_lv = [None, *self.cls_enc(cls_td)]
             elif self.cls_rep is not None:
-                emb = self._classifier_embedding(rgb)
+                emb = self._classifier_embedding(rgb, tower)
                 bott = enc[-1]
                 c_lv[3] = self.cls_rep(emb)[:, :, None, None].expand(-1, -1, *bott.shape[-2:])
         occ_levels, reg_levels = [], []
@@ -253,15 +273,17 @@ class RegionMapperNet(nn.Module):
             reg_levels.append(self.reg_merge[lvl](torch.cat(reg_parts, dim=1)))
         geometry = grid.crop(self.occ_dec(occ_levels))
         regions = grid.crop(self.reg_dec(reg_levels))
-        return geometry, regions
+        return geometry, regions, td_explored
 
     def _finetuning(self) -> bool:
         return self.config.classifier is ClassifierMode.FINETUNE and self.training
 
-    def _spatial_features(self, rgb: Tensor, size: Any) -> Tensor | None:
+    def _spatial_features(
+        self, rgb: Tensor, size: Any, tower: dict[str, Tensor] | None = None
+    ) -> Tensor | None:
         if self.config.features is not FeatureInjection.SPATIAL or self.classifier is None:
             return None
-        maps = self._classifier_levels(self.classifier, rgb, grad=self._finetuning())
+        maps = tower if tower is not None else self.classifier_tower(rgb)
         ups = []
         for lv in self.config.spatial_levels:
             u = self.cls_up[lv](maps[lv])
@@ -270,6 +292,5 @@ class RegionMapperNet(nn.Module):
             ups.append(u)
         return torch.relu(self.cls_fuse(torch.cat(ups, dim=1)))
 
-    def _classifier_embedding(self, rgb: Tensor) -> Tensor:
-        assert self.classifier is not None
-        return self._classifier_levels(self.classifier, rgb, grad=self._finetuning())["embedding"]
+    def _classifier_embedding(self, rgb: Tensor, tower: dict[str, Tensor] | None = None) -> Tensor:
+        return (tower if tower is not None else self.classifier_tower(rgb))["embedding"]

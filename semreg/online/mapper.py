@@ -183,11 +183,11 @@ class OnlineRegionMapper:
         """Build every component from ``config``; ``classifier`` (any object with
         ``predict_proba``) replaces the configured checkpoint; ``initial_pose`` (3,) is the
         first pose (default the origin); the map grows from there, in any direction."""
-        clf = classifier if classifier is not None else load_classifier(config)
+        clf, ego = build_classifier_and_ego(config, classifier)
         return cls(
             config=config,
             classifier=clf,
-            ego_mapper=build_ego_mapper(config),
+            ego_mapper=ego,
             global_map=build_global_map(config, initial_pose),
             localizer_factory=localizer_factory(config),
             initial_pose=initial_pose,
@@ -492,11 +492,11 @@ class OnlineRegionMapper:
                     gmap.check_pose(traj[np.argmax(np.abs(traj[:, :2]).max(axis=1))])
                 except SemregError as exc:
                     raise FormatError(f"{path}: traj_{name}: {exc}") from exc
-        clf = classifier if classifier is not None else load_classifier(config)
+        clf, ego = build_classifier_and_ego(config, classifier)
         obj = cls(
             config=config,
             classifier=clf,
-            ego_mapper=build_ego_mapper(config),
+            ego_mapper=ego,
             global_map=gmap,
             localizer_factory=localizer_factory(config),
             initial_pose=meta["initial_pose"],
@@ -558,6 +558,24 @@ def build_ego_mapper(config: OnlineConfig) -> EgoMapper:
     if kind is EgoMapperKind.SCENE_LABEL:
         return SceneLabelMapper(k, **kwargs)
     raise PipelineError(f"no ego mapper for kind {kind!r}")  # pragma: no cover
+
+
+def build_classifier_and_ego(
+    config: OnlineConfig, classifier: RegionClassifierLike | None = None
+) -> tuple[RegionClassifierLike, EgoMapper]:
+    """The configured classifier (or ``classifier``) and ego mapper. When the ego mapper is
+    a neural mapper whose injected tower is the configured classifier itself (same weights,
+    temperature and input size), the mapper's tower serves the classify stage too, so each
+    step runs it once (benchmarks/mapper.py); a caller's own ``classifier`` is kept as is."""
+    ego = build_ego_mapper(config)
+    if classifier is not None:
+        return classifier, ego
+    clf = load_classifier(config)
+    from semreg.mapper.neural import NeuralMapper, SharedTowerClassifier
+
+    if isinstance(ego, NeuralMapper) and ego.shares_classifier_with(clf):
+        return SharedTowerClassifier(ego), ego
+    return clf, ego
 
 
 def load_classifier(config: OnlineConfig) -> RegionClassifierLike:
@@ -656,6 +674,7 @@ __all__ = [
     "RegionMap",
     "StepState",
     "Trajectories",
+    "build_classifier_and_ego",
     "build_ego_mapper",
     "build_global_map",
     "camera_intrinsics",

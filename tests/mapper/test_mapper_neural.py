@@ -66,7 +66,7 @@ def test_resizes_the_stream_and_sanitises_depth(net: RegionMapperNet) -> None:
 def test_bad_input_raises_typed_errors(net: RegionMapperNet) -> None:
     m = NeuralMapper(net, Intrinsics.from_hfov(64, 64, 90.0))
     rgb, depth = _frame(64)
-    with pytest.raises(MapperError, match="must both be"):
+    with pytest.raises(MapperError, match="must be the camera's"):
         m(rgb, depth[:32], UNIFORM)
     with pytest.raises(MapperError, match="uint8"):
         m(rgb.astype(np.float32), depth, UNIFORM)
@@ -179,3 +179,30 @@ def test_cells_a_depth_point_falls_in_are_always_explored(net: RegionMapperNet) 
     assert np.all((with_geo[1] > 0) == ((without[1] > 0) | projected))
     seen = with_geo[1] > 0
     np.testing.assert_allclose(with_geo[2:, seen].sum(axis=0), 1.0, atol=1e-5)
+
+
+def test_classify_reuses_its_tower_pass_for_the_map(net: RegionMapperNet) -> None:
+    m = NeuralMapper(net, Intrinsics.from_hfov(64, 64, 90.0))
+    rgb, depth = _frame(64, seed=3)
+    other, _ = _frame(64, seed=4)
+    direct = m(rgb, depth, UNIFORM)
+    proba = m.classify(rgb)
+    assert proba.shape == (NUM_CLASSES,) and abs(float(proba.sum()) - 1.0) < 1e-5
+    np.testing.assert_array_equal(m(rgb, depth, UNIFORM), direct)
+    # A tower pass kept for another image is never used for this one.
+    m.classify(other)
+    np.testing.assert_array_equal(m(rgb, depth, UNIFORM), direct)
+
+
+def test_the_tower_stands_in_for_the_same_classifier_only() -> None:
+    clf = RegionClassifier.from_pretrained()
+    net = RegionMapperNet(ablation_config("spatial", **TINY), clf)
+    m = NeuralMapper(net, Intrinsics.from_hfov(64, 64, 90.0))
+    assert m.shares_classifier_with(clf)
+    rgb, _ = _frame(64, seed=5)
+    np.testing.assert_allclose(m.classify(rgb), clf.predict_proba(rgb), atol=2e-3)
+    changed = RegionClassifier.from_pretrained()
+    with torch.no_grad():
+        next(changed.parameters()).add_(0.01)
+    assert not m.shares_classifier_with(changed)
+    assert not m.shares_classifier_with(object())

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from semreg.classify import RegionClassifier
 from semreg.mapper.checkpoint import load_mapper_checkpoint
-from semreg.mapper.neural import NeuralMapper, shipped_mapper_path
+from semreg.mapper.neural import NeuralMapper, SharedTowerClassifier, shipped_mapper_path
 from semreg.online import OnlineRegionMapper
 from semreg.online.config import DEFAULT_EGO_KIND, EgoMapperKind, OnlineConfig
 
@@ -31,3 +32,19 @@ def test_the_neural_mapper_is_the_online_default() -> None:
         np.full(14, 1 / 14, np.float32),
     )
     assert ego.shape == (16, 101, 101) and (ego[1] > 0).any()
+
+
+def test_the_pipeline_runs_the_shipped_tower_once_per_step() -> None:
+    # The shipped mapper's tower is the shipped classifier, so it serves the classify stage;
+    # a caller's own classifier is kept.
+    m = OnlineRegionMapper.from_pretrained(localization="ground_truth", image_size=(96, 96))
+    assert isinstance(m.classifier, SharedTowerClassifier) and m.classifier.mapper is m.ego_mapper
+    own = RegionClassifier.from_pretrained()
+    m2 = OnlineRegionMapper.from_pretrained(
+        localization="ground_truth", image_size=(96, 96), classifier=own
+    )
+    assert m2.classifier is own
+    rgb = np.random.default_rng(1).integers(0, 256, (96, 96, 3), dtype=np.uint8)
+    shared, alone = m.classifier.predict_proba(rgb), own.predict_proba(rgb)
+    assert int(shared.argmax()) == int(alone.argmax())
+    np.testing.assert_allclose(shared, alone, atol=2e-3)
