@@ -21,8 +21,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 from localization import CameraModel, Localizer, LocalizerConfig
+from localization.factories import make_odometry
 from localization.graph import PoseGraph
-from localization.pipeline import make_odometry
 from localization.presets import PLANAR_SETTING
 
 

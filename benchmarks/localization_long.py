@@ -26,7 +26,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 from localization import Localizer
-from localization.pipeline import make_odometry
+from localization.factories import make_odometry
 from localization.trajectory import ate
 
 

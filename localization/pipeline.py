@@ -9,6 +9,10 @@ Modes (:class:`LocalizationMode`):
   χ²-gated drift-sized robust kernels and a GNC batch check; emits :class:`PoseCorrection`
   when past poses move.
 
+Each mode is one small class behind the :class:`ModeEstimator` protocol (:data:`MODES`), so the
+front class holds the shared state and checks while the modes only differ in how a step's
+motion becomes a pose.
+
 Step ``k`` (the ``k``-th call of :meth:`Localizer.step`, from 0) estimates the pose after the
 motion ``odometry`` reported since step ``k - 1``; the first call's odometry is ignored and
 its pose is ``initial_pose``. :meth:`Localizer.trajectory` returns every step's current
@@ -20,19 +24,20 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from localization.calibration import CalibrationParams
-from localization.config import (
-    LocalizationMode,
-    LocalizerConfig,
-    _calibration_params,
-    _loop_params,
-    _planar_params,
-)
+from localization.config import LocalizationMode, LocalizerConfig
 from localization.errors import DepthError, GraphError, LocalizationConfigError, PoseError
+from localization.factories import (
+    OdometryBackend,
+    make_graph,
+    make_loop_params,
+    make_noise,
+    make_odometry,
+)
 from localization.filter import UkfFilter
 from localization.geometry import (
     CameraModel,
@@ -45,24 +50,12 @@ from localization.geometry import (
     se2_within,
 )
 from localization.graph import GncReport, LoopClosureDecision, PoseCorrection, PoseGraph
-from localization.loop_closure import KeyframeStore, LoopClosureParams, find_candidates
-from localization.odometry import (
-    SOURCE_PRIOR,
-    CloudParams,
-    HealthParams,
-    HealthReport,
-    KissIcpOdometry,
-    MotionNoise,
-    OdometryStep,
-)
-from localization.planar import PlanarScanOdometry
+from localization.loop_closure import KeyframeStore, find_candidates
+from localization.odometry import SOURCE_PRIOR, HealthReport, OdometryStep
 
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-
-#: Either registration backend; both produce :class:`OdometryStep` from (depth, motion).
-OdometryBackend = KissIcpOdometry | PlanarScanOdometry
 
 
 # ----------------------------------------------------------------------------------- results
@@ -93,75 +86,6 @@ class StepResult:
     correction: PoseCorrection | None = None
     health: HealthReport | None = None
     loop_closures: list[LoopClosureEvent] = field(default_factory=list)
-
-
-# --------------------------------------------------------------------------------- factories
-def make_odometry(config: LocalizerConfig, camera: CameraModel) -> OdometryBackend:
-    """The configured registration backend (``icp.backend``) from the config's sections."""
-    c, i, h = config.cloud, config.icp, config.health
-    if i.backend == "planar":
-        seed, pstride = config.planar.kiss_seed, config.planar.stride
-        pstride = pstride if pstride is not None else max(1, camera.width // 112)
-        return PlanarScanOdometry(
-            camera,
-            cloud=CloudParams(
-                c.min_range, c.max_range, pstride, c.z_band, depth_block=c.depth_block
-            ),
-            params=_planar_params(config.planar),
-            health=HealthParams(**h.model_dump()),
-            noise=make_noise(config),
-            calibration=make_calibration(config),
-            # the seed is fed the already-calibrated prior: calibrating it again would learn
-            # near-zero offsets and replace the prior's covariance with its own estimate
-            kiss_seed=_make_kiss(config, camera, calibrated=False) if seed else None,
-        )
-    return _make_kiss(config, camera)
-
-
-def _make_kiss(
-    config: LocalizerConfig, camera: CameraModel, calibrated: bool = True
-) -> KissIcpOdometry:
-    c, i, h = config.cloud, config.icp, config.health
-    stride = c.stride if c.stride is not None else max(1, camera.width // 56)
-    return KissIcpOdometry(
-        camera,
-        cloud=CloudParams(
-            c.min_range, c.max_range, stride, c.z_band, pool=c.pool, depth_block=c.depth_block
-        ),
-        voxel_size=i.voxel_size,
-        max_points_per_voxel=i.max_points_per_voxel,
-        threshold=i.threshold,
-        max_iterations=i.max_iterations,
-        convergence=i.convergence,
-        coarse_thresholds=i.coarse_thresholds,
-        heading_offsets=i.heading_offsets,
-        health=HealthParams(**h.model_dump()),
-        noise=make_noise(config),
-        calibration=make_calibration(config) if calibrated else None,
-    )
-
-
-def make_calibration(config: LocalizerConfig) -> CalibrationParams | None:
-    """Calibration parameters from the config, or None when it is disabled."""
-    return _calibration_params(config.calibration) if config.calibration.enabled else None
-
-
-def make_noise(config: LocalizerConfig) -> MotionNoise:
-    """Per-step covariances from the config."""
-    return MotionNoise(**config.noise.model_dump())
-
-
-def make_graph(config: LocalizerConfig, initial_pose: ArrayLike) -> PoseGraph:
-    """iSAM2 pose graph from the config."""
-    g = config.graph.model_dump()
-    g.pop("report_covariance")
-    g.pop("step_heading_scale")  # the Localizer's: it scales the steps it adds
-    return PoseGraph(initial_pose, **g)
-
-
-def make_loop_params(config: LocalizerConfig) -> LoopClosureParams:
-    """Loop-closure search/verification parameters from the config."""
-    return _loop_params(config.loop)
 
 
 # ------------------------------------------------------------------------------------- front
@@ -215,6 +139,7 @@ class Localizer:
         self._last_gnc = -(10**9)
         self._cov = np.diag([1e-6, 1e-6, 1e-6])
         self._step = 0
+        self._estimator: ModeEstimator = MODES[self.mode]()
 
     # --------------------------------------------------------------------------- accessors
     @property
@@ -229,11 +154,7 @@ class Localizer:
 
     def trajectory(self) -> FloatArray:
         """Current estimates (N, 3) of every step's pose (index = step)."""
-        if self._graph is not None:
-            if self._step == 0:
-                return np.zeros((0, 3))
-            return self._graph.estimate()
-        return np.array(self._poses).reshape(-1, 3)
+        return self._estimator.trajectory(self)
 
     # ------------------------------------------------------------------------------- step
     def step(self, depth: ArrayLike | None, odometry: ArrayLike) -> StepResult:
@@ -260,12 +181,10 @@ class Localizer:
         first = self._step == 0
         if first:
             u = np.zeros(3)
-        if self.mode is LocalizationMode.ODOMETRY or d is None or self._odo is None:
-            res = self._step_dead_reckoning(
-                u, first, "no depth" if d is None and self._odo else None
-            )
+        if d is None or self._odo is None:
+            res = self._dead_reckon(u, first, "no depth" if d is None and self._odo else None)
         else:
-            res = self._consume(self._odo.step(d, u), u, first)
+            res = self._estimator.consume(self, self._odo.step(d, u), u, first)
         self._step += 1
         return res
 
@@ -283,10 +202,7 @@ class Localizer:
         first = self._step == 0
         if first:
             u = np.zeros(3)
-        if self.mode is LocalizationMode.ODOMETRY:
-            res = self._step_dead_reckoning(u, first, None)
-        else:
-            res = self._consume(od, u, first)
+        res = self._estimator.consume(self, od, u, first)
         self._step += 1
         return res
 
@@ -306,12 +222,11 @@ class Localizer:
             )
         return u
 
-    def _consume(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
-        if self.mode is LocalizationMode.ICP:
-            return self._step_icp(od, u, first)
-        if self.mode is LocalizationMode.FILTER:
-            return self._step_filter(od, u, first)
-        return self._step_graph(od, u, first)
+    def _dead_reckon(self, u: FloatArray, first: bool, fallback: str | None) -> StepResult:
+        """The step on the reported motion alone; the registration backend still follows it."""
+        if self._odo is not None:
+            self._odo.advance(u)
+        return self._estimator.dead_reckon(self, u, first, fallback)
 
     def _accumulate(self, delta: FloatArray, cov: FloatArray) -> FloatArray:
         prev = self._poses[-1]
@@ -330,57 +245,6 @@ class Localizer:
         self._poses.append(new)
         return new
 
-    def _step_dead_reckoning(self, u: FloatArray, first: bool, fallback: str | None) -> StepResult:
-        if self._odo is not None:
-            self._odo.advance(u)
-        if first:
-            self._poses.append(self._initial.copy())
-            cov0 = self._graph_cov(0) if self._graph is not None else self._cov.copy()
-            return StepResult(0, self._initial.copy(), cov0, SOURCE_PRIOR, fallback)
-        cov = self._noise.prior_covariance(u)
-        if self._filter is not None:
-            self._filter.predict(u, cov)
-            pose = self._filter.pose
-            self._poses.append(pose)
-            return StepResult(self._step, pose, self._filter.covariance, SOURCE_PRIOR, fallback)
-        if self._graph is not None:
-            # the reported motion's prior: not heading-scaled (see _heading_scaled)
-            k = self._graph.add_odometry(u, cov)
-            return StepResult(k, self._graph.latest(), self._graph_cov(k), SOURCE_PRIOR, fallback)
-        pose = self._accumulate(u, cov)
-        return StepResult(self._step, pose, self._cov.copy(), SOURCE_PRIOR, fallback)
-
-    def _step_icp(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
-        if first:
-            self._poses.append(self._initial.copy())
-            return StepResult(
-                0, self._initial.copy(), self._cov.copy(), od.source, None, None, od.health
-            )
-        pose = self._accumulate(od.delta, od.covariance)
-        return StepResult(
-            self._step, pose, self._cov.copy(), od.source, od.fallback, None, od.health
-        )
-
-    def _step_filter(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
-        assert self._filter is not None
-        if first:
-            self._poses.append(self._initial.copy())
-            return StepResult(
-                0, self._initial.copy(), self._filter.covariance, od.source, None, None, od.health
-            )
-        # the step's own prior is the reported motion after the odometer calibration
-        if od.prior is not None and od.prior_covariance is not None:
-            self._filter.predict(od.prior, od.prior_covariance)
-        else:
-            self._filter.predict(u, self._noise.prior_covariance(u))
-        if od.source != SOURCE_PRIOR:
-            self._filter.update_relative(od.delta, od.covariance)
-        pose = self._filter.pose
-        self._poses.append(pose)
-        return StepResult(
-            self._step, pose, self._filter.covariance, od.source, od.fallback, None, od.health
-        )
-
     def _graph_cov(self, key: int) -> FloatArray | None:
         assert self._graph is not None
         if not self.config.graph.report_covariance:
@@ -389,125 +253,6 @@ class Localizer:
         cov = self._graph.marginal_covariance(key)
         j = se2_rotation_jacobian(self._graph.latest())
         return j @ cov @ j.T
-
-    def _heading_scaled(self, cov: FloatArray, source: str) -> FloatArray:
-        f = self.config.graph.step_heading_scale
-        # the reported motion's heading σ is not too wide: its errors run at 1.5 σ rms, a
-        # slip at 3 σ (docs/results/localization.md, house 4017), where scan-matched steps run at
-        # 0.26-0.40 σ
-        if f == 1.0 or source == SOURCE_PRIOR:
-            return cov
-        s = np.array([1.0, 1.0, math.sqrt(f)])
-        return np.asarray(cov * np.outer(s, s), dtype=np.float64)
-
-    def _step_covariance(self, od: OdometryStep) -> FloatArray:
-        """The step's (3, 3) covariance in the graph: heading-scaled, with the planar turn
-        check's widening added after the scale, not scaled with it. The widening is the
-        measured offset of the step from the frame-to-frame registration, i.e. about its
-        error, where the scale's premise is a σ several times the error."""
-        off = od.health.turn_offset
-        if off is None:
-            return self._heading_scaled(od.covariance, od.source)
-        widening = np.outer(off, off)
-        return self._heading_scaled(od.covariance - widening, od.source) + widening
-
-    def _step_graph(self, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
-        assert self._graph is not None and self._keyframes is not None
-        if first:
-            self._keyframes.add(0, od.points, od.health.normal_spread, od.scan)
-            return StepResult(
-                0, self._initial.copy(), self._graph_cov(0), od.source, None, None, od.health
-            )
-        k = self._graph.n_poses
-        anchors = [
-            (k - a.frames_back, a.measured, a.covariance)
-            for a in od.anchors
-            if k - a.frames_back >= 0
-        ]
-        # the scan's information goes to the keyframes it was matched against
-        # (PlanarParams.anchors); every factor's measurement is the odometry's, so without
-        # closures the graph is the odometry
-        seq = None
-        if anchors and od.sequential_covariance is not None:
-            seq = (od.delta, self._heading_scaled(od.sequential_covariance, od.source))
-        self._graph.add_odometry(od.delta, self._step_covariance(od), anchors, seq)
-        self._keyframes.add(k, od.points, od.health.normal_spread, od.scan)
-        events: list[LoopClosureEvent] = []
-        correction: PoseCorrection | None = None
-        lp = self._loop_params
-        if self.config.loop.enabled and k % lp.check_every == 0 and k >= lp.min_gap:
-            events, correction = self._close_loops(k)
-        return StepResult(
-            k,
-            self._graph.latest(),
-            self._graph_cov(k),
-            od.source,
-            od.fallback,
-            correction,
-            od.health,
-            events,
-        )
-
-    def _close_loops(self, k: int) -> tuple[list[LoopClosureEvent], PoseCorrection | None]:
-        assert self._graph is not None and self._keyframes is not None
-        est = self._graph.estimate()
-        eligible, second = self._keyframes.tiers(len(est))
-        if not (eligible[k] or second[k]):
-            return [], None
-        events: list[LoopClosureEvent] = []
-        correction: PoseCorrection | None = None
-        accepted = False
-        before = est.copy()
-        w = self._loop_params.submap
-        lp = self._loop_params
-        cands = [
-            (j, se2_between(est[j], est[k])) for j in find_candidates(est, k, lp, eligible, second)
-        ]
-        # a false closure can bend the estimate until the revisit's true closures are neither
-        # candidates nor registered from its guess; the odometry chain is independent of
-        # every closure (docs/results/localization.md, house 3009)
-        chain = self._graph.odometry_chain() if self.config.loop.chain_guess else None
-        if chain is not None:
-            seen = {j for j, _ in cands}
-            for j in find_candidates(chain, k, lp, eligible, second):
-                g2 = se2_between(chain[j], chain[k])
-                if j not in seen and _differs(se2_between(est[j], est[k]), g2):
-                    cands.append((j, g2))
-        for j, guess in cands:
-            # the submap's neighbours all lie before the gap, so none shares the query's drift
-            near = {
-                m: se2_between(est[j], est[m])
-                for m in range(max(0, j - w), min(j + w, k - self._loop_params.min_gap) + 1)
-                if m != j and self._keyframes.has_scan(m)
-            }
-            ver = self._keyframes.verify(j, k, guess, near or None)
-            if not ver.accepted and chain is not None:
-                alt = se2_between(chain[j], chain[k])
-                if _differs(guess, alt):
-                    ver2 = self._keyframes.verify(j, k, alt, near or None)
-                    if ver2.accepted:
-                        ver = ver2
-            if not ver.accepted:
-                events.append(LoopClosureEvent(j, k, False, ver.reason, None))
-                continue
-            assert ver.covariance is not None  # every accepted verification carries one
-            dec = self._graph.add_loop_closure(j, k, ver.measured, ver.covariance)
-            events.append(LoopClosureEvent(j, k, True, ver.reason, dec))
-            accepted |= dec.accepted
-            # accepted or parked (a parked closure contradicts the current estimate): either
-            # is worth a batch check
-            self._pending_gnc |= dec.closure_id is not None
-        if (
-            self._pending_gnc
-            and self.config.loop.gnc
-            and k - self._last_gnc >= self.config.loop.gnc_every
-        ):
-            self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
-            self._pending_gnc, self._last_gnc = False, k
-            accepted = True
-        if accepted:
-            correction = self._correction_since(before, f"loop closures at step {k}")
-        return events, correction
 
     def _correction_since(self, before: FloatArray, reason: str) -> PoseCorrection | None:
         assert self._graph is not None
@@ -547,3 +292,250 @@ class Localizer:
         if self._graph is None:
             raise GraphError(f"loop closures need the pose_graph mode, not {self.mode.value}")
         return self._graph.verify_loop_closures(inlier_chi2=self.config.loop.gnc_inlier_chi2)
+
+
+# ------------------------------------------------------------------------------------- modes
+class ModeEstimator(Protocol):
+    """What one :class:`LocalizationMode` does with a step; the :class:`Localizer` it is given
+    holds the state (poses, covariance, filter, graph, keyframes), so a mode is stateless.
+
+    ``u`` is the (3,) reported motion (zero at step 0), ``first`` whether this is step 0,
+    ``fallback`` why no registration is used this step (None when none was tried)."""
+
+    def dead_reckon(
+        self, loc: Localizer, u: FloatArray, first: bool, fallback: str | None
+    ) -> StepResult:
+        """The step on the reported motion alone (no registration this step)."""
+        ...
+
+    def consume(self, loc: Localizer, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        """The step from a registration's :class:`OdometryStep`."""
+        ...
+
+    def trajectory(self, loc: Localizer) -> FloatArray:
+        """Current estimates (N, 3) of every step's pose."""
+        ...
+
+
+class _Chained:
+    """Dead reckoning by chaining the reported motion onto the last pose (odometry, icp)."""
+
+    def dead_reckon(
+        self, loc: Localizer, u: FloatArray, first: bool, fallback: str | None
+    ) -> StepResult:
+        if first:
+            loc._poses.append(loc._initial.copy())
+            return StepResult(0, loc._initial.copy(), loc._cov.copy(), SOURCE_PRIOR, fallback)
+        pose = loc._accumulate(u, loc._noise.prior_covariance(u))
+        return StepResult(loc._step, pose, loc._cov.copy(), SOURCE_PRIOR, fallback)
+
+    def trajectory(self, loc: Localizer) -> FloatArray:
+        return np.array(loc._poses).reshape(-1, 3)
+
+
+class OdometryMode(_Chained):
+    """``odometry``: dead reckoning on the reported motion; a registration is ignored."""
+
+    def consume(self, loc: Localizer, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        return self.dead_reckon(loc, u, first, None)
+
+
+class IcpMode(_Chained):
+    """``icp``: chains the registration's relative poses (its own health-check fallback
+    included)."""
+
+    def consume(self, loc: Localizer, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        if first:
+            loc._poses.append(loc._initial.copy())
+            return StepResult(
+                0, loc._initial.copy(), loc._cov.copy(), od.source, None, None, od.health
+            )
+        pose = loc._accumulate(od.delta, od.covariance)
+        return StepResult(loc._step, pose, loc._cov.copy(), od.source, od.fallback, None, od.health)
+
+
+class FilterMode(_Chained):
+    """``filter``: UKF predicted with the reported motion, updated with the registration."""
+
+    def dead_reckon(
+        self, loc: Localizer, u: FloatArray, first: bool, fallback: str | None
+    ) -> StepResult:
+        assert loc._filter is not None
+        if first:
+            return super().dead_reckon(loc, u, first, fallback)
+        loc._filter.predict(u, loc._noise.prior_covariance(u))
+        pose = loc._filter.pose
+        loc._poses.append(pose)
+        return StepResult(loc._step, pose, loc._filter.covariance, SOURCE_PRIOR, fallback)
+
+    def consume(self, loc: Localizer, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        f = loc._filter
+        assert f is not None
+        if first:
+            loc._poses.append(loc._initial.copy())
+            return StepResult(
+                0, loc._initial.copy(), f.covariance, od.source, None, None, od.health
+            )
+        # the step's own prior is the reported motion after the odometer calibration
+        if od.prior is not None and od.prior_covariance is not None:
+            f.predict(od.prior, od.prior_covariance)
+        else:
+            f.predict(u, loc._noise.prior_covariance(u))
+        if od.source != SOURCE_PRIOR:
+            f.update_relative(od.delta, od.covariance)
+        pose = f.pose
+        loc._poses.append(pose)
+        return StepResult(loc._step, pose, f.covariance, od.source, od.fallback, None, od.health)
+
+
+class PoseGraphMode:
+    """``pose_graph``: the registration's steps into the iSAM2 graph, verified loop closures
+    every ``loop.check_every`` steps, and the scheduled GNC batch check."""
+
+    def dead_reckon(
+        self, loc: Localizer, u: FloatArray, first: bool, fallback: str | None
+    ) -> StepResult:
+        g = loc._graph
+        assert g is not None
+        if first:
+            loc._poses.append(loc._initial.copy())
+            return StepResult(0, loc._initial.copy(), loc._graph_cov(0), SOURCE_PRIOR, fallback)
+        # the reported motion's prior: not heading-scaled (see _heading_scaled)
+        k = g.add_odometry(u, loc._noise.prior_covariance(u))
+        return StepResult(k, g.latest(), loc._graph_cov(k), SOURCE_PRIOR, fallback)
+
+    def trajectory(self, loc: Localizer) -> FloatArray:
+        assert loc._graph is not None
+        if loc._step == 0:
+            return np.zeros((0, 3))
+        return loc._graph.estimate()
+
+    def consume(self, loc: Localizer, od: OdometryStep, u: FloatArray, first: bool) -> StepResult:
+        assert loc._graph is not None and loc._keyframes is not None
+        if first:
+            loc._keyframes.add(0, od.points, od.health.normal_spread, od.scan)
+            return StepResult(
+                0, loc._initial.copy(), loc._graph_cov(0), od.source, None, None, od.health
+            )
+        k = loc._graph.n_poses
+        anchors = [
+            (k - a.frames_back, a.measured, a.covariance)
+            for a in od.anchors
+            if k - a.frames_back >= 0
+        ]
+        # the scan's information goes to the keyframes it was matched against
+        # (PlanarParams.anchors); every factor's measurement is the odometry's, so without
+        # closures the graph is the odometry
+        seq = None
+        if anchors and od.sequential_covariance is not None:
+            seq = (od.delta, self._heading_scaled(loc, od.sequential_covariance, od.source))
+        loc._graph.add_odometry(od.delta, self._step_covariance(loc, od), anchors, seq)
+        loc._keyframes.add(k, od.points, od.health.normal_spread, od.scan)
+        events: list[LoopClosureEvent] = []
+        correction: PoseCorrection | None = None
+        lp = loc._loop_params
+        if loc.config.loop.enabled and k % lp.check_every == 0 and k >= lp.min_gap:
+            events, correction = self._close_loops(loc, k)
+        return StepResult(
+            k,
+            loc._graph.latest(),
+            loc._graph_cov(k),
+            od.source,
+            od.fallback,
+            correction,
+            od.health,
+            events,
+        )
+
+    def _heading_scaled(self, loc: Localizer, cov: FloatArray, source: str) -> FloatArray:
+        f = loc.config.graph.step_heading_scale
+        # the reported motion's heading σ is not too wide: its errors run at 1.5 σ rms, a
+        # slip at 3 σ (docs/results/localization.md, house 4017), where scan-matched steps run at
+        # 0.26-0.40 σ
+        if f == 1.0 or source == SOURCE_PRIOR:
+            return cov
+        s = np.array([1.0, 1.0, math.sqrt(f)])
+        return np.asarray(cov * np.outer(s, s), dtype=np.float64)
+
+    def _step_covariance(self, loc: Localizer, od: OdometryStep) -> FloatArray:
+        """The step's (3, 3) covariance in the graph: heading-scaled, with the planar turn
+        check's widening added after the scale, not scaled with it. The widening is the
+        measured offset of the step from the frame-to-frame registration, i.e. about its
+        error, where the scale's premise is a σ several times the error."""
+        off = od.health.turn_offset
+        if off is None:
+            return self._heading_scaled(loc, od.covariance, od.source)
+        widening = np.outer(off, off)
+        return self._heading_scaled(loc, od.covariance - widening, od.source) + widening
+
+    def _close_loops(
+        self, loc: Localizer, k: int
+    ) -> tuple[list[LoopClosureEvent], PoseCorrection | None]:
+        assert loc._graph is not None and loc._keyframes is not None
+        est = loc._graph.estimate()
+        eligible, second = loc._keyframes.tiers(len(est))
+        if not (eligible[k] or second[k]):
+            return [], None
+        events: list[LoopClosureEvent] = []
+        correction: PoseCorrection | None = None
+        accepted = False
+        before = est.copy()
+        w = loc._loop_params.submap
+        lp = loc._loop_params
+        cands = [
+            (j, se2_between(est[j], est[k])) for j in find_candidates(est, k, lp, eligible, second)
+        ]
+        # a false closure can bend the estimate until the revisit's true closures are neither
+        # candidates nor registered from its guess; the odometry chain is independent of
+        # every closure (docs/results/localization.md, house 3009)
+        chain = loc._graph.odometry_chain() if loc.config.loop.chain_guess else None
+        if chain is not None:
+            seen = {j for j, _ in cands}
+            for j in find_candidates(chain, k, lp, eligible, second):
+                g2 = se2_between(chain[j], chain[k])
+                if j not in seen and _differs(se2_between(est[j], est[k]), g2):
+                    cands.append((j, g2))
+        for j, guess in cands:
+            # the submap's neighbours all lie before the gap, so none shares the query's drift
+            near = {
+                m: se2_between(est[j], est[m])
+                for m in range(max(0, j - w), min(j + w, k - loc._loop_params.min_gap) + 1)
+                if m != j and loc._keyframes.has_scan(m)
+            }
+            ver = loc._keyframes.verify(j, k, guess, near or None)
+            if not ver.accepted and chain is not None:
+                alt = se2_between(chain[j], chain[k])
+                if _differs(guess, alt):
+                    ver2 = loc._keyframes.verify(j, k, alt, near or None)
+                    if ver2.accepted:
+                        ver = ver2
+            if not ver.accepted:
+                events.append(LoopClosureEvent(j, k, False, ver.reason, None))
+                continue
+            assert ver.covariance is not None  # every accepted verification carries one
+            dec = loc._graph.add_loop_closure(j, k, ver.measured, ver.covariance)
+            events.append(LoopClosureEvent(j, k, True, ver.reason, dec))
+            accepted |= dec.accepted
+            # accepted or parked (a parked closure contradicts the current estimate): either
+            # is worth a batch check
+            loc._pending_gnc |= dec.closure_id is not None
+        if (
+            loc._pending_gnc
+            and loc.config.loop.gnc
+            and k - loc._last_gnc >= loc.config.loop.gnc_every
+        ):
+            loc._graph.verify_loop_closures(inlier_chi2=loc.config.loop.gnc_inlier_chi2)
+            loc._pending_gnc, loc._last_gnc = False, k
+            accepted = True
+        if accepted:
+            correction = loc._correction_since(before, f"loop closures at step {k}")
+        return events, correction
+
+
+#: The estimator of each mode.
+MODES: dict[LocalizationMode, type[ModeEstimator]] = {
+    LocalizationMode.ODOMETRY: OdometryMode,
+    LocalizationMode.ICP: IcpMode,
+    LocalizationMode.FILTER: FilterMode,
+    LocalizationMode.POSE_GRAPH: PoseGraphMode,
+}

@@ -53,9 +53,9 @@ from numpy.typing import NDArray
 
 from localization import CameraModel, Localizer, LocalizerConfig
 from localization.errors import LocalizationConfigError, LocalizationError
+from localization.factories import OdometryBackend, make_loop_params, make_odometry
 from localization.geometry import se2_between, se2_integrate, wrap_angle
 from localization.odometry import OdometryStep
-from localization.pipeline import OdometryBackend, make_loop_params, make_odometry
 from localization.presets import SIM_NOISE_SENSOR
 from localization.trajectory import ate
 
