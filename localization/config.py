@@ -8,15 +8,17 @@ profiles built from these sections live in :mod:`localization.presets`.
 
 from __future__ import annotations
 
+import dataclasses
 from enum import Enum
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, cast, get_type_hints
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
 from localization.calibration import CalibrationParams
 from localization.consistency import CHI2_3DOF_95
 from localization.errors import LocalizationConfigError
 from localization.loop_closure import LoopClosureParams
+from localization.odometry import CloudParams, HealthParams, MotionNoise
 from localization.planar import PlanarParams
 from localization.presets import PROFILES, resolve
 
@@ -66,18 +68,80 @@ class _Section(BaseModel):
         """Build the section's component parameters to run their checks (none here)."""
 
 
-class CloudConfig(_Section):
-    """Depth → cloud: range limits (m), pixel stride (None = width // 56, at least 1) and the
-    wall band (m above the floor) used for registration; ``depth_block``: the sensor's depth
-    comes in blocks of that many pixels a side, each read along its first pixel's ray
-    (:class:`~localization.odometry.CloudParams`; 2 for Habitat's Redwood depth noise)."""
+class _ParamsSection(_Section):
+    """A section whose fields are a component's parameter dataclass (:data:`_PARAMS`), each
+    declared once, there: :func:`_params_section` adds them to the fields the section
+    declares itself (the factory's own, or a default the config chooses differently).
 
-    min_range: float = 0.1
-    max_range: float = 10.0
+    A type checker does not see the generated fields, hence ``__getattr__`` here and a
+    keyword ``__init__`` in each section for it; at run time pydantic has them as ordinary
+    typed, validated fields."""
+
+    #: the dataclass the section mirrors, and the fields of it the section leaves out
+    _PARAMS: ClassVar[type[Any]]
+    _EXCLUDE: ClassVar[tuple[str, ...]] = ()
+
+    if TYPE_CHECKING:
+
+        def __getattr__(self, name: str) -> Any: ...
+
+    def params(self, **given: Any) -> Any:
+        """The component's parameters from this section (``given`` replaces fields, e.g. a
+        resolved ``stride``); raises :class:`LocalizationConfigError` like the component."""
+        names = {f.name for f in dataclasses.fields(self._PARAMS) if f.init}
+        d = {k: v for k, v in self.model_dump().items() if k in names}
+        return self._PARAMS(**{**d, **given})
+
+    def _check_values(self) -> None:
+        self.params()
+
+
+def _params_section(section: type[_ParamsSection]) -> Any:
+    """``section`` with every init field of its ``_PARAMS`` dataclass that it neither
+    declares nor excludes, with the dataclass's type and default, in the dataclass's order
+    after the section's own fields. Used as a class decorator."""
+    hints = get_type_hints(section._PARAMS)
+    own = set(section.model_fields)
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(section._PARAMS):
+        if not f.init or f.name in own or f.name in section._EXCLUDE:
+            continue
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            raise TypeError(f"{section._PARAMS.__name__}.{f.name} has no default")
+        fields[f.name] = (hints[f.name], default)
+    return create_model(
+        section.__name__,
+        __base__=section,
+        __module__=section.__module__,
+        __doc__=section.__doc__,
+        **fields,
+    )
+
+
+@_params_section
+class CloudConfig(_ParamsSection):
+    """Depth → cloud (:class:`~localization.odometry.CloudParams`): range limits (m), pixel
+    stride (None = width // 56 for KISS-ICP, ``PlanarConfig.stride`` for the planar
+    backend), the wall band (m above the floor) used for registration, ``pool``, and
+    ``depth_block``: the sensor's depth comes in blocks of that many pixels a side, each read
+    along its first pixel's ray (2 for Habitat's Redwood depth noise). The cloud's voxel is
+    the backend's own, not a config field."""
+
+    if TYPE_CHECKING:  # the generated fields are keywords too
+
+        def __init__(self, **data: Any) -> None: ...
+
+    _PARAMS = CloudParams
+    _EXCLUDE = ("voxel",)
+
     stride: int | None = None
-    z_band: tuple[float, float] = (0.1, 2.0)
-    pool: bool = False
-    depth_block: int = Field(default=1, ge=1)
+
+    def _check_values(self) -> None:
+        self.params(stride=self.stride or 1)
 
 
 class IcpConfig(_Section):
@@ -96,131 +160,75 @@ class IcpConfig(_Section):
     convergence: float = 1e-4
 
 
-class PlanarConfig(_Section):
-    """Planar backend (see :class:`localization.planar.PlanarParams`); ``stride`` None =
-    ``max(1, width // 112)`` (full resolution up to 223 columns: 1 at 128², 2 at 224²);
-    ``kiss_seed`` also runs KISS-ICP and aligns from its motion too; ``correlative`` also
-    aligns from the best pose of an exhaustive search around the prior
-    (:func:`localization.planar.correlative_search`)."""
+@_params_section
+class PlanarConfig(_ParamsSection):
+    """Planar backend: every field of :class:`localization.planar.PlanarParams`, plus the
+    factory's own: ``stride`` None = ``max(1, width // 112)`` (full resolution up to 223
+    columns: 1 at 128², 2 at 224²); ``kiss_seed`` also runs KISS-ICP and aligns from its
+    motion too. (``correlative`` also aligns from the best pose of an exhaustive search
+    around the prior, :func:`localization.planar.correlative_search`.)"""
+
+    if TYPE_CHECKING:  # the generated fields are keywords too
+
+        def __init__(self, **data: Any) -> None: ...
+
+    _PARAMS = PlanarParams
 
     stride: int | None = None
     kiss_seed: bool = False
-    voxel: float = PlanarParams.voxel
-    window: int = PlanarParams.window
-    keyframe_distance: float = PlanarParams.keyframe_distance
-    keyframe_angle: float = PlanarParams.keyframe_angle
-    kernel: float = PlanarParams.kernel
-    info_scale: float = PlanarParams.info_scale
-    max_iterations: int = PlanarParams.max_iterations
-    gate: float = PlanarParams.gate
-    min_gate: float = PlanarParams.min_gate
-    heading_step: float = PlanarParams.heading_step
-    tangent_baseline: int = PlanarParams.tangent_baseline
-    range_sigma: tuple[float, float] = PlanarParams.range_sigma
-    min_points: int = PlanarParams.min_points
-    min_fitness: float = PlanarParams.min_fitness
-    normal_agreement: float = PlanarParams.normal_agreement
-    cov_inflation: float = PlanarParams.cov_inflation
-    cov_floor_xy: float = PlanarParams.cov_floor_xy
-    cov_floor_theta: float = PlanarParams.cov_floor_theta
-    seed_tolerance: tuple[float, float] = PlanarParams.seed_tolerance
-    inflate_prior: bool = PlanarParams.inflate_prior
-    correlative: bool = PlanarParams.correlative
-    correlative_step: tuple[float, float] = PlanarParams.correlative_step
-    correlative_max_span: tuple[float, float] = PlanarParams.correlative_max_span
-    correlative_points: int = PlanarParams.correlative_points
-    correlative_cap: float = PlanarParams.correlative_cap
-    ambiguity_ratio: float = PlanarParams.ambiguity_ratio
-    prior_start: bool = PlanarParams.prior_start
-    anchors: int = PlanarParams.anchors
-    anchor_inflation: float = PlanarParams.anchor_inflation
-    anchor_split: bool = PlanarParams.anchor_split
-    map_radius: float = PlanarParams.map_radius
-    map_block: float = PlanarParams.map_block
-    map_cell_scans: int = PlanarParams.map_cell_scans
-    wall_sigma: float = PlanarParams.wall_sigma
-    wall_min_concentration: float = PlanarParams.wall_min_concentration
-    wall_gate: float = PlanarParams.wall_gate
-    wall_grid_refine: bool = PlanarParams.wall_grid_refine
-    wall_grid_frames: int = Field(default=PlanarParams.wall_grid_frames, ge=1)
-    turn_chi2: float = PlanarParams.turn_chi2
-    turn_sigma: float = PlanarParams.turn_sigma
-    partial_info: float = PlanarParams.partial_info
-
-    def _check_values(self) -> None:
-        _planar_params(self)
 
 
 def _planar_params(planar: PlanarConfig) -> PlanarParams:
     """The component's parameters: every field but the factory's own (``kiss_seed``,
     ``stride``)."""
-    d = planar.model_dump()
-    del d["kiss_seed"], d["stride"]
-    return PlanarParams(**d)
+    return cast(PlanarParams, planar.params())
 
 
-class CalibrationConfig(_Section):
-    """Online odometer calibration (see :class:`localization.calibration.CalibrationParams`);
-    off by default — enable it for an odometer with a systematic error (the seed's noisy
-    pose sensor); under bare commanded motion it was measured to hurt
-    (docs/results/localization.md).
+@_params_section
+class CalibrationConfig(_ParamsSection):
+    """Online odometer calibration: every field of
+    :class:`localization.calibration.CalibrationParams`, and ``enabled``; off by default —
+    enable it for an odometer with a systematic error (the seed's noisy pose sensor); under
+    bare commanded motion it was measured to hurt (docs/results/localization.md).
     ``initial_offsets``: a stored calibration, the ``class_offsets`` of an earlier run
     (:attr:`localization.calibration.OdometerCalibration.class_offsets`), applied until the
     online estimate exists; ``initial_sigma``: its prior's ``(σ_xy, σ_θ)``
     (:attr:`localization.calibration.OdometerCalibration.prior_sigma`), the prior's σ until
     then; ``pool_classes``: a class short of samples takes the other class's offset."""
 
-    enabled: bool = False
-    window: int = CalibrationParams.window
-    min_samples: int = CalibrationParams.min_samples
-    refit_every: int = CalibrationParams.refit_every
-    sigma_inflation: float = CalibrationParams.sigma_inflation
-    floor_xy: float = CalibrationParams.floor_xy
-    floor_theta: float = CalibrationParams.floor_theta
-    max_offset_m: float = CalibrationParams.max_offset_m
-    max_offset_rad: float = CalibrationParams.max_offset_rad
-    move_threshold: float = CalibrationParams.move_threshold
-    turn_threshold: float = CalibrationParams.turn_threshold
-    initial_offsets: tuple[float, float, float, float] | None = CalibrationParams.initial_offsets
-    initial_sigma: tuple[float, float] | None = CalibrationParams.initial_sigma
-    pool_classes: bool = CalibrationParams.pool_classes
+    if TYPE_CHECKING:  # the generated fields are keywords too
 
-    def _check_values(self) -> None:
-        _calibration_params(self)
+        def __init__(self, **data: Any) -> None: ...
+
+    _PARAMS = CalibrationParams
+
+    enabled: bool = False
 
 
 def _calibration_params(calibration: CalibrationConfig) -> CalibrationParams:
-    d = calibration.model_dump()
-    d.pop("enabled")
-    return CalibrationParams(**d)
+    return cast(CalibrationParams, calibration.params())
 
 
-class HealthConfig(_Section):
-    """Fallback thresholds (see :class:`localization.odometry.HealthParams`)."""
+@_params_section
+class HealthConfig(_ParamsSection):
+    """Fallback thresholds: the fields of :class:`localization.odometry.HealthParams`."""
 
-    min_points: int = 30
-    min_normal_spread: float = 0.02
-    max_correction_m: float = 0.40
-    max_correction_rad: float = 0.40
-    max_correction_chi2: float = 16.266
+    if TYPE_CHECKING:  # the generated fields are keywords too
+
+        def __init__(self, **data: Any) -> None: ...
+
+    _PARAMS = HealthParams
 
 
-class NoiseConfig(_Section):
-    """Per-step σ (see :class:`localization.odometry.MotionNoise`)."""
+@_params_section
+class NoiseConfig(_ParamsSection):
+    """Per-step σ: the fields of :class:`localization.odometry.MotionNoise`."""
 
-    prior_xy: float = 0.02
-    prior_xy_per_m: float = 0.10
-    prior_theta: float = 0.01
-    prior_theta_per_rad: float = 0.10
-    prior_theta_per_m: float = 0.02
-    icp_xy: float = 0.02
-    icp_theta: float = 0.015
+    if TYPE_CHECKING:  # the generated fields are keywords too
 
-    def _check_values(self) -> None:
-        # the σ checks live in MotionNoise; run them at construction, not at Localizer()
-        from localization.odometry import MotionNoise
+        def __init__(self, **data: Any) -> None: ...
 
-        MotionNoise(**self.model_dump())
+    _PARAMS = MotionNoise
 
 
 #: Largest commanded step of the action space: ``forward`` 0.25 m, ``left``/``right`` 10°.
@@ -273,37 +281,21 @@ class GraphConfig(_Section):
     report_covariance: bool = True
 
 
-class LoopConfig(_Section):
-    """Loop closures: search/verification (see :class:`LoopClosureParams`) and GNC check.
-    ``chain_guess``: also look for candidates around the odometry chain alone (no closure)
-    and register from the chain's relative pose, where it differs from the estimate's by
-    more than :data:`CHAIN_GUESS_TOLERANCE` (a closure the gate then turns away waits in the
-    graph's parked pool, ``GraphConfig.max_parked``)."""
+@_params_section
+class LoopConfig(_ParamsSection):
+    """Loop closures: search/verification (every field of :class:`LoopClosureParams`) and
+    the GNC check. ``chain_guess``: also look for candidates around the odometry chain alone
+    (no closure) and register from the chain's relative pose, where it differs from the
+    estimate's by more than :data:`CHAIN_GUESS_TOLERANCE` (a closure the gate then turns
+    away waits in the graph's parked pool, ``GraphConfig.max_parked``)."""
+
+    if TYPE_CHECKING:  # the generated fields are keywords too
+
+        def __init__(self, **data: Any) -> None: ...
+
+    _PARAMS = LoopClosureParams
 
     enabled: bool = True
-    # Defaults come from the component so the two cannot drift apart.
-    min_gap: int = LoopClosureParams.min_gap
-    radius: float = LoopClosureParams.radius
-    max_angle: float = LoopClosureParams.max_angle
-    check_every: int = LoopClosureParams.check_every
-    max_candidates: int = LoopClosureParams.max_candidates
-    keyframe_voxel: float = LoopClosureParams.keyframe_voxel
-    min_fitness: float = LoopClosureParams.min_fitness
-    max_rmse: float = LoopClosureParams.max_rmse
-    max_correction_m: float = LoopClosureParams.max_correction_m
-    max_correction_rad: float = LoopClosureParams.max_correction_rad
-    min_points: int = LoopClosureParams.min_points
-    min_normal_spread: float = LoopClosureParams.min_normal_spread
-    sigma_xy: float = LoopClosureParams.sigma_xy
-    sigma_theta: float = LoopClosureParams.sigma_theta
-    submap: int = LoopClosureParams.submap
-    partial_ratio: float = LoopClosureParams.partial_ratio
-    partial_sigma: float = LoopClosureParams.partial_sigma
-    partial_min_points: int = LoopClosureParams.partial_min_points
-    restart_below: float = LoopClosureParams.restart_below
-    restart_xy: float = LoopClosureParams.restart_xy
-    restart_theta: float = LoopClosureParams.restart_theta
-    restart_margin: float = LoopClosureParams.restart_margin
     gnc: bool = True
     chain_guess: bool = True
     # χ²(3) at 95 %, not the graph's 99 %: the closure covariance (sigma_xy, sigma_theta) is
@@ -312,15 +304,9 @@ class LoopConfig(_Section):
     gnc_inlier_chi2: float = Field(default=CHI2_3DOF_95, gt=0)
     gnc_every: int = 30
 
-    def _check_values(self) -> None:
-        _loop_params(self)
-
 
 def _loop_params(loop: LoopConfig) -> LoopClosureParams:
-    d = loop.model_dump()
-    for k in ("enabled", "gnc", "gnc_inlier_chi2", "gnc_every", "chain_guess"):
-        d.pop(k)
-    return LoopClosureParams(**d)
+    return cast(LoopClosureParams, loop.params())
 
 
 class FilterConfig(_Section):

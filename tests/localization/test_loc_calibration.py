@@ -312,7 +312,7 @@ def test_bad_stored_sigmas_raise_typed_errors() -> None:
             CalibrationParams(initial_sigma=bad)  # type: ignore[arg-type]
     for bad in ((0.005, -1.0), "ab"):  # through the config, at construction
         with pytest.raises(LocalizationConfigError):
-            CalibrationConfig(initial_sigma=bad)  # type: ignore[arg-type]
+            CalibrationConfig(initial_sigma=bad)
     assert CalibrationParams(initial_sigma=[0.005, 0.003]).initial_sigma == (0.005, 0.003)  # type: ignore[arg-type]
 
 
