@@ -45,8 +45,9 @@ from numpy.typing import NDArray
 from semreg._io import atomic_write_json
 from semreg.geometry import GridFrame
 from semreg.maps import GlobalRegionMap, OccupancyLayer, compute_warp, make_fusion
-from semreg.maps.fused import Backend, FusedStepper, kernel_params, numba_available, warm_up
+from semreg.maps.fused import Backend, FusedStepper, kernel_params, numba_available
 from semreg.maps.registration import check_ego_layout, warp_geometry
+from semreg.maps.warmup import warm_up
 
 FUSIONS = ("moving_average", "bayesian", "dirichlet")
 

@@ -162,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     if args.quick:
         args.steps, args.houses, args.km, args.keyframes = 10, 1, 0.1, 30
-    from semreg.maps.fused import warm_up
+    from semreg.maps.warmup import warm_up
 
     warm_up()
     ex = exploration(args.steps, args.houses, 128)

@@ -244,37 +244,6 @@ def kernel_args(occupancy: OccupancyLayer, fusion: Any) -> KernelArgs:
     )
 
 
-def warm_up(num_classes: int = 14, ego_size: int = 9) -> float:
-    """Compile (or load from the cache) every kernel specialisation; returns seconds taken.
-
-    Returns 0.0 without numba.
-    """
-    if _KERNELS is None:
-        return 0.0
-    import time
-
-    from semreg.maps.global_map import GlobalRegionMap
-
-    t0 = time.perf_counter()
-    ego = np.zeros((2 + num_classes, ego_size, ego_size), dtype=np.float32)
-    for occ_mode in ("moving_average", "log_odds"):
-        for fusion, params in (
-            ("moving_average", {}),
-            ("bayesian", {"max_log_ratio": 5.0}),
-            ("dirichlet", {}),
-        ):
-            gmap = GlobalRegionMap(
-                num_classes=num_classes,
-                fusion=fusion,
-                fusion_params=params,
-                occupancy=occ_mode,
-                ego_size=ego_size,
-                backend="numba",
-            )
-            gmap.integrate(ego, np.zeros(3))
-    return time.perf_counter() - t0
-
-
 __all__ = [
     "MISSING",
     "Backend",
@@ -284,5 +253,4 @@ __all__ = [
     "kernel_params",
     "numba_available",
     "supports",
-    "warm_up",
 ]

@@ -27,12 +27,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from semreg.errors import MapError
+from semreg.errors import FormatError, MapError, SemregError
 from semreg.geometry import EGO_MAP_SIZE, MAP_RESOLUTION, GridFrame
 from semreg.labels import LABELS
 from semreg.maps.base import F32, PROB_SUM_TOL, BaseFusion, Fusion, FusionStrategy, check_float
 from semreg.maps.fused import MISSING, Backend, FusedStepper, KernelArgs, kernel_args, supports
 from semreg.maps.keyframes import Keyframe, KeyframeStore, compress, quantize
+from semreg.maps.map_file import FORMAT_VERSION, _is_state, read_map_file, write_map_file
 from semreg.maps.occupancy import OccupancyLayer, OccupancyMode
 from semreg.maps.readout import MapReadout
 from semreg.maps.registration import (
@@ -469,18 +470,114 @@ class GlobalRegionMap(MapReadout):
         self._tiles = tiles
 
     def save(self, path: str | os.PathLike[str], compress: bool = True) -> None:
-        """Write the map to one versioned ``.npz`` file atomically (see :mod:`semreg.maps.io`)."""
-        from semreg.maps.io import save_map
-
-        save_map(self, path, compress=compress)
+        """Write the map to one versioned ``.npz`` file atomically (the format is
+        :mod:`semreg.maps.map_file`'s)."""
+        meta: dict[str, Any] = {
+            "size": self.size,
+            "resolution": self.resolution,
+            "center": list(self.center),
+            "anchor": [self.lattice.x0, self.lattice.y0],
+            "tile_size": self.tile_size,
+            "labels": list(self.labels),
+            "num_classes": self.num_classes,
+            "ego_size": self.ego_size,
+            "explored_threshold": self.explored_threshold,
+            "fusion": {"name": self.fusion.name, "params": self.fusion.params()},
+            "occupancy": self.occupancy_layer.params(),
+            "keep_keyframes": self.keep_keyframes,
+            "num_integrated": self.num_integrated,
+        }
+        keyframes = self.keyframes.to_arrays() if self.keep_keyframes else None
+        write_map_file(path, meta, self.labels, self.state_arrays(), keyframes, compress)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> GlobalRegionMap:
-        """Read a map written by :meth:`save` (or a dense file of the previous format);
-        :class:`~semreg.errors.FormatError` if foreign."""
-        from semreg.maps.io import load_map
+    def load(
+        cls, path: str | os.PathLike[str], expected_labels: Sequence[str] | None = LABELS
+    ) -> GlobalRegionMap:
+        """Read a map written by :meth:`save` (or a dense file of the previous format).
 
-        return load_map(path)
+        Args:
+            path: the ``.npz`` file.
+            expected_labels: the label set the caller works with (default semreg's); a file
+                with another set is refused. None accepts the file's labels.
+
+        Raises:
+            FormatError: unreadable/corrupt file, another format or version, another label
+                set, or inconsistent contents.
+        """
+        f = read_map_file(path, expected_labels)
+        p, meta, labels = f.path, f.meta, f.labels
+        try:
+            fusion_params = dict(meta["fusion"]["params"])
+            occ_params = dict(meta["occupancy"])
+            mode = occ_params.pop("mode")
+            size = meta["size"]
+            gmap = cls(
+                size=None if size is None else int(size),
+                resolution=float(meta["resolution"]),
+                num_classes=int(meta["num_classes"]),
+                fusion=str(meta["fusion"]["name"]),
+                center=(float(meta["center"][0]), float(meta["center"][1])),
+                occupancy=mode,
+                keep_keyframes=bool(meta["keep_keyframes"]),
+                ego_size=int(meta["ego_size"]),
+                explored_threshold=float(meta["explored_threshold"]),
+                fusion_params=fusion_params,
+                occupancy_params=occ_params,
+                labels=labels,
+                tile_size=int(meta.get("tile_size", 64)),
+            )
+            anchor = meta["anchor"] if f.version == FORMAT_VERSION else meta["origin"]
+            if [gmap.lattice.x0, gmap.lattice.y0] != list(anchor):
+                raise FormatError(f"{p}: lattice anchor {anchor} disagrees with size/centre")
+            if f.version == FORMAT_VERSION:
+                gmap.load_state_arrays(f.state())
+            else:
+                _load_dense(gmap, f.files)
+            if gmap.keep_keyframes:
+                kf = f.keyframes()
+                if f.version == FORMAT_VERSION:
+                    gmap.keyframes = KeyframeStore.from_arrays(kf)
+                else:
+                    gmap.keyframes = KeyframeStore.from_dense(
+                        kf["ids"], kf["ego_maps"], kf["poses"]
+                    )
+            gmap.num_integrated = int(meta["num_integrated"])
+        except FormatError:
+            raise
+        except (KeyError, TypeError, ValueError, SemregError) as exc:
+            raise FormatError(f"{p}: inconsistent map file: {exc}") from exc
+        except Exception as exc:  # the schema was checked: anything left is a corrupt file too
+            raise FormatError(f"{p}: inconsistent map file: {type(exc).__name__}: {exc}") from exc
+        return gmap
+
+
+def _load_dense(gmap: GlobalRegionMap, files: dict[str, NDArray[Any]]) -> None:
+    """Cut the dense ``(..., G, G)`` state of a version-1 file into tiles."""
+    dense = {k.replace("__", "/", 1): v for k, v in files.items() if _is_state(k)}
+    blank = gmap._tiles.blank
+    if set(dense) != set(blank):
+        raise FormatError(f"dense state holds {sorted(dense)}, expected {sorted(blank)}")
+    g = gmap.size
+    assert g is not None
+    for key, arr in dense.items():
+        if arr.shape != (*blank[key].shape[:-2], g, g) or arr.dtype != blank[key].dtype:
+            raise FormatError(f"dense state {key} {arr.dtype}{arr.shape} does not match the map")
+        if not np.all(np.isfinite(arr)):
+            raise FormatError(f"dense state {key} holds NaN or inf")
+    t = gmap.tile_size
+    window = Window(0, g, 0, g)
+    keys: list[tuple[int, int]] = []
+    for tile_key in gmap._tiles.keys_over(window):
+        i, j = tile_key
+        rs = slice(i * t, min((i + 1) * t, g))
+        cs = slice(j * t, min((j + 1) * t, g))
+        h, w = rs.stop - rs.start, cs.stop - cs.start
+        # A tile that holds only fresh state stays unallocated (reads give the same).
+        if any(np.any(a[..., rs, cs] != blank[k][..., :h, :w]) for k, a in dense.items()):
+            keys.append(tile_key)
+    gmap._tiles.allocate(keys)
+    gmap._tiles.scatter(window, dense, set(keys))
 
 
 __all__ = ["MAX_EXTENT_M", "GlobalRegionMap", "IntegrationResult", "default_labels"]

@@ -1,6 +1,6 @@
 """Command line of the online pipeline: ``semreg map`` (one episode) and ``semreg demo``.
 
-Thin wrappers over :func:`semreg.online.demo.run_map` / :func:`~semreg.online.demo.run_demo`
+Thin wrappers over :func:`evaluation.demo.run_map` / :func:`~evaluation.demo.run_demo`
 with a progress bar; library errors (SemregError) propagate to the root CLI, which prints them
 and exits with code 2.
 
@@ -164,7 +164,7 @@ def map_command(
         typer.echo(f"mapped {s['frames']} frames (skipped {s['skipped']})")
         typer.echo(f"wrote {len(res.files)} files to {out} in {res.wall_time_s:.0f} s")
         return
-    from semreg.online.demo import run_map
+    from evaluation.demo import run_map
 
     assert house_seed is not None
     with tqdm(total=steps, desc=f"map house {house_seed}", unit="step") as bar:
@@ -217,7 +217,7 @@ def demo_command(
     JSON) and the config used, and print the table."""
     from tqdm import tqdm
 
-    from semreg.online.demo import DEMO_HOUSE_SEED, DEMO_RUNS, run_demo
+    from evaluation.demo import DEMO_HOUSE_SEED, DEMO_RUNS, run_demo
     from semreg.viz.rerun_log import rerun_available
 
     total = steps * len(DEMO_RUNS)

@@ -121,8 +121,8 @@ def map_bag(
     Raises :class:`~semreg.errors.RosError` for a bad bag and
     :class:`~semreg.errors.PipelineError` for a used output folder, before writing.
     """
-    from semreg.online.demo import prepare_out_dir, torch_threads
     from semreg.online.mapper import OnlineRegionMapper
+    from semreg.online.run_dir import prepare_out_dir, torch_threads
     from semreg.viz.rerun_log import check_rerun_target
 
     t0 = time.perf_counter()

@@ -9,9 +9,10 @@ import pytest
 from online_helpers import TinyClassifier
 from typer.testing import CliRunner
 
+from evaluation.demo import DEMO_RUNS, run_demo
 from semreg.errors import PipelineError
 from semreg.online.cli import app
-from semreg.online.demo import DEMO_RUNS, prepare_out_dir, run_demo
+from semreg.online.run_dir import prepare_out_dir
 
 
 def test_demo_writes_every_output_and_refuses_to_overwrite(tmp_path: Path) -> None:

@@ -1,5 +1,5 @@
-"""Inference needs no simulator: importing semreg.online pulls in neither semreg.sim nor
-evaluation (the demo module imports them lazily, inside its functions)."""
+"""Inference needs no simulator: importing semreg.online (its command layer included) pulls
+in neither semreg.sim nor evaluation (the commands import the demo lazily, when run)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 
 def test_online_imports_no_simulator() -> None:
     code = (
-        "import sys, semreg.online, semreg.online.cli, semreg.online.demo;"
+        "import sys, semreg.online, semreg.online.cli, semreg.online.run_dir;"
         "bad = [m for m in sys.modules if m.startswith(('semreg.sim', 'evaluation'))];"
         "print(bad); sys.exit(1 if bad else 0)"
     )

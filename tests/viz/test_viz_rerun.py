@@ -84,7 +84,7 @@ def test_demo_saves_a_recording_beside_its_pngs(tmp_path: Path) -> None:
     pytest.importorskip("rerun")
     import json
 
-    from semreg.online.demo import run_demo
+    from evaluation.demo import run_demo
     from semreg.viz.rerun_log import recorded_entity_paths
 
     class Uniform:

@@ -15,23 +15,24 @@ same seed), and writes into ``out_dir``:
 A folder that already holds a run (or anything else) is refused unless ``overwrite=True``;
 overwriting replaces only the files a previous run listed in its manifest.
 
-This module imports the simulator and the evaluation package (it is the demo, not the
-inference path); :mod:`semreg.online.mapper` does not.
+The demo is an evaluation-layer module: it runs the simulator's episodes through
+:mod:`evaluation.episodes` and draws with :mod:`evaluation.report`; the library
+(:mod:`semreg`, :mod:`localization`) never imports :mod:`evaluation`, and ``semreg demo`` /
+``semreg map`` (:mod:`semreg.online.cli`, the command layer) call it.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from semreg._io import atomic_write_json
-from semreg.errors import PipelineError
 from semreg.online.config import DEFAULT_EGO_KIND
+from semreg.online.run_dir import MANIFEST, prepare_out_dir, torch_threads
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +40,6 @@ log = logging.getLogger(__name__)
 #: (outputs/dataset_cls_v3) trains on houses 2000–2239 and validates on 1000–1059; house 1007 is
 #: 13 m x 15 m with 12 rooms.
 DEMO_HOUSE_SEED = 1007
-MANIFEST = "run.json"
 #: (noise preset, localisation mode) of the demo's four runs.
 DEMO_RUNS: tuple[tuple[str, str], ...] = (
     ("none", "odometry"),
@@ -61,38 +61,6 @@ class DemoResult:
     files: list[Path]
     wall_time_s: float
     results: list[Any] = field(default_factory=list, repr=False)
-
-
-def prepare_out_dir(out_dir: str | Path, overwrite: bool = False) -> Path:
-    """Create ``out_dir`` or check it may be written: an existing run (``run.json``) or any
-    other content raises :class:`PipelineError` unless ``overwrite``; with ``overwrite`` the
-    files of the previous run (as listed in its manifest) are removed, nothing else."""
-    import json
-
-    d = Path(out_dir)
-    if d.exists() and not d.is_dir():
-        raise PipelineError(f"output path {d} exists and is not a folder")
-    if d.is_dir():
-        manifest = d / MANIFEST
-        content = [p for p in d.iterdir() if not p.name.startswith(".")]
-        if content and not overwrite:
-            what = "a previous run" if manifest.exists() else f"{len(content)} other entries"
-            raise PipelineError(
-                f"output folder {d} already holds {what}; pass --overwrite (overwrite=True) "
-                "to replace it, or choose another folder"
-            )
-        if overwrite and manifest.exists():
-            try:
-                listed = json.loads(manifest.read_text()).get("files", [])
-            except (OSError, ValueError):
-                listed = []
-            for name in listed:
-                p = d / str(name)
-                if p.is_file() and p.parent == d:
-                    p.unlink()
-            manifest.unlink()
-    d.mkdir(parents=True, exist_ok=True)
-    return d
 
 
 def write_episode_outputs(result: Any, out_dir: Path, tag: str) -> list[Path]:
@@ -307,27 +275,6 @@ def _check_names(fusion: str, noise: str, localization: str, ego: str) -> None:
     LocalizationMode.resolve(localization)
     EgoMapperKind.resolve(ego)
     NoiseConfig.resolve(noise)
-
-
-@contextlib.contextmanager
-def torch_threads(n: int | None) -> Iterator[None]:
-    """Run the block with ``torch.set_num_threads(n)`` (restored afterwards; None = leave).
-
-    One image per step is too small a workload for intra-op threads: on 2 shared cores one
-    thread classified a 128² view in ~7 ms, while two threads competing with the other stages
-    (and other processes) took 200–350 ms per view (measured).
-    """
-    if n is None:
-        yield
-        return
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(max(1, int(n)))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def _rerun_logger(target: str | Path | None, name: str) -> Any:
