@@ -20,7 +20,7 @@ from localization.errors import LocalizationConfigError
 from localization.loop_closure import LoopClosureParams
 from localization.odometry import CloudParams, HealthParams, MotionNoise
 from localization.planar import PlanarParams
-from localization.presets import PROFILES, resolve
+from localization.presets import PLANAR_SETTING, PROFILES, resolve
 
 
 class LocalizationMode(str, Enum):
@@ -80,6 +80,8 @@ class _ParamsSection(_Section):
     #: the dataclass the section mirrors, and the fields of it the section leaves out
     _PARAMS: ClassVar[type[Any]]
     _EXCLUDE: ClassVar[tuple[str, ...]] = ()
+    #: defaults the library chooses differently from the component's (a measured setting)
+    _DEFAULTS: ClassVar[dict[str, Any]] = {}
 
     if TYPE_CHECKING:
 
@@ -98,8 +100,9 @@ class _ParamsSection(_Section):
 
 def _params_section(section: type[_ParamsSection]) -> Any:
     """``section`` with every init field of its ``_PARAMS`` dataclass that it neither
-    declares nor excludes, with the dataclass's type and default, in the dataclass's order
-    after the section's own fields. Used as a class decorator."""
+    declares nor excludes, with the dataclass's type and default (or the section's
+    ``_DEFAULTS``), in the dataclass's order after the section's own fields. Used as a class
+    decorator."""
     hints = get_type_hints(section._PARAMS)
     own = set(section.model_fields)
     fields: dict[str, Any] = {}
@@ -112,7 +115,7 @@ def _params_section(section: type[_ParamsSection]) -> Any:
             default = f.default_factory()
         else:
             raise TypeError(f"{section._PARAMS.__name__}.{f.name} has no default")
-        fields[f.name] = (hints[f.name], default)
+        fields[f.name] = (hints[f.name], section._DEFAULTS.get(f.name, default))
     return create_model(
         section.__name__,
         __base__=section,
@@ -150,7 +153,10 @@ class IcpConfig(_Section):
     :class:`PlanarConfig`) — and the KISS-ICP settings: map voxel (m), points per voxel,
     fixed kernel σ (m), heading offsets (rad), iterations, tolerance."""
 
-    backend: Literal["kiss", "planar"] = "kiss"
+    # the planar backend is the default: with the library's prior it was measured more
+    # accurate than KISS-ICP under both noisy presets (docs/results/localization.md,
+    # "The default")
+    backend: Literal["kiss", "planar"] = "planar"
     voxel_size: float = 0.1
     max_points_per_voxel: int = 20
     threshold: float = 0.1
@@ -173,6 +179,8 @@ class PlanarConfig(_ParamsSection):
         def __init__(self, **data: Any) -> None: ...
 
     _PARAMS = PlanarParams
+    # the planar setting every profile shares (table "Planar settings")
+    _DEFAULTS = PLANAR_SETTING
 
     stride: int | None = None
     kiss_seed: bool = False

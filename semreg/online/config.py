@@ -259,7 +259,8 @@ class LocalizationConfig(_Section):
     sensor: str | None = None
     #: Sections of ``localization.LocalizerConfig`` to override, e.g. ``{"loop": {...}}``:
     #: over the ``sensor`` profile when one is set (where the no-sensor default below counts
-    #: as no override), else over the library defaults (``{}`` = KISS-ICP). The no-sensor
+    #: as no override), else over the library defaults (``{}`` = the planar backend without
+    #: calibration, ``LocalizerConfig()``). The no-sensor
     #: default is planar point-to-line odometry with the correlative search and the online
     #: odometer calibration (``localization.presets.PLANAR_SETTING``).
     options: dict[str, dict[str, Any]] = Field(default_factory=_default_localization_options)

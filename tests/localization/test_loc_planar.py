@@ -432,7 +432,8 @@ def test_kiss_seed_is_not_calibrated_a_second_time() -> None:
     odo = make_odometry(cfg, CameraModel.from_hfov(64))
     assert isinstance(odo, PlanarScanOdometry) and odo.kiss_seed is not None
     assert odo.calibration is not None and odo.kiss_seed.calibration is None
-    kiss = make_odometry(LocalizerConfig(calibration={"enabled": True}), CameraModel.from_hfov(64))
+    kiss_cfg = LocalizerConfig(icp={"backend": "kiss"}, calibration={"enabled": True})
+    kiss = make_odometry(kiss_cfg, CameraModel.from_hfov(64))
     assert isinstance(kiss, KissIcpOdometry) and kiss.calibration is not None
 
 
