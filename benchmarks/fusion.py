@@ -47,6 +47,7 @@ from semreg.geometry import GridFrame
 from semreg.maps import GlobalRegionMap, OccupancyLayer, compute_warp, make_fusion
 from semreg.maps.fused import Backend, FusedStepper, kernel_params, numba_available, warm_up
 from semreg.maps.registration import check_ego_layout, warp_geometry
+from semreg.maps.tiles import TILE_SIZE
 
 FUSIONS = ("moving_average", "bayesian", "dirichlet")
 
@@ -291,7 +292,7 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
                 )
             )
     print(
-        f"tiled map (T = 64), dense baselines at G={size}, L={ego_size}, C={num_classes}, "
+        f"tiled map (T = {TILE_SIZE}), dense baselines at G={size}, L={ego_size}, C={num_classes}, "
         f"{steps} steps x {passes} passes, 1 thread, seed {args.seed}"
     )
     print(f"numba kernels compiled or loaded from cache in {compile_s:.2f} s (before timing)")

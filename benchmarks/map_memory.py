@@ -8,6 +8,9 @@
 * **Long drive**: a synthetic 1 km drive (0.25 m steps, gentle random turns, 90° cone ego
   maps, moving average): map state every 100 m, MiB per 100 m, beside the dense state of
   the path's bounding box.
+* **Tile size**: for both runs, the tiles and MiB that other tile sides would hold (from the
+  cells written: a tile is allocated exactly when one of its cells gets evidence, so the
+  count for any side follows from them); the map uses :data:`semreg.maps.TILE_SIZE`.
 * **Re-fusion**: ``--keyframes`` keyframes along a walk on a 24 m x 14 m floor, then a
   correction:
   every pose moved (a rotation about the start, the worst case) and only the last fifth
@@ -33,6 +36,26 @@ from semreg.maps import GlobalRegionMap
 
 MIB = 2.0**20
 C, L = 14, 101
+#: Tile sides compared (146 = ``max_window_side(101)``, the smallest with <= 4 tiles a step).
+TILE_SIDES = (64, 128, 146, 160, 192, 256)
+
+
+def tiles_by_side(gmap: GlobalRegionMap, weight: str) -> dict[str, dict[str, float]]:
+    """Tiles and MiB of state a map with tiles of each of :data:`TILE_SIDES` would hold after
+    the same run: the tiles holding a cell with ``weight`` (a state pool name) > 0."""
+    store = gmap._tiles
+    t = store.tile_size
+    cells = []
+    for (i, j), slot in store.slots.items():
+        r, c = np.nonzero(store.pools[weight][slot] > 0)
+        cells.append(np.stack([r + i * t, c + j * t], axis=1))
+    written = np.concatenate(cells) if cells else np.zeros((0, 2), np.int64)
+    per_cell = store.tile_nbytes / t**2
+    out = {}
+    for side in TILE_SIDES:
+        n = len(np.unique(written // side, axis=0))
+        out[str(side)] = {"tiles": float(n), "mib": n * side * side * per_cell / MIB}
+    return out
 
 
 def cone_ego(rng: np.random.Generator, one_distribution: bool) -> NDArray[np.float32]:
@@ -84,6 +107,8 @@ def exploration(steps: int, houses: int, image_size: int) -> dict[str, Any]:
         "dense_size": old,
         "dense_map_mib": dense_state / MIB,
         "dense_keyframes_mib": dense_keyframes / MIB,
+        "tile_size": gmap.tile_size,
+        "by_tile_side": tiles_by_side(gmap, "fusion/evidence"),
     }
 
 
@@ -111,7 +136,15 @@ def long_drive(km: float, seed: int) -> dict[str, Any]:
                 }
             )
     per_100m = np.diff([0.0] + [m["map_mib"] for m in marks])
-    return {"marks": marks, "mib_per_100m": float(np.mean(per_100m)), "tiles": gmap.num_tiles}
+    by_side = tiles_by_side(gmap, "fusion/weight")
+    for v in by_side.values():
+        v["mib_per_100m"] = v["mib"] / (steps * 0.25 / 100.0)
+    return {
+        "marks": marks,
+        "mib_per_100m": float(np.mean(per_100m)),
+        "tiles": gmap.num_tiles,
+        "by_tile_side": by_side,
+    }
 
 
 def refusion(n: int, seed: int) -> dict[str, float]:
@@ -178,12 +211,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         ("keyframe store MiB", ex["keyframes_mib"], ex["dense_keyframes_mib"]),
     ):
         print(f"{name:<24}{a:>10.2f}{b:>10.1f}{b / a:>8.1f}")
-    print(f"  ({ex['tiles']} tiles of 64 x 64; dense: G = {ex['dense_size']}, house + 6 m)")
+    t = ex["tile_size"]
+    print(f"  ({ex['tiles']} tiles of {t} x {t}; dense: G = {ex['dense_size']}, house + 6 m)")
     print(f"long drive: {args.km:g} km, moving average; {drive['tiles']} tiles")
     print(f"{'path m':>8}{'tiled MiB':>11}{'dense box MiB':>15}")
     for m in drive["marks"]:
         print(f"{m['path_m']:>8.0f}{m['map_mib']:>11.1f}{m['dense_box_mib']:>15.0f}")
     print(f"MiB per 100 m: {drive['mib_per_100m']:.2f}")
+    print(f"tile side: {'side':>6}{'house tiles':>13}{'house MiB':>11}{'drive MiB/100 m':>17}")
+    for side in TILE_SIDES:
+        h, d = ex["by_tile_side"][str(side)], drive["by_tile_side"][str(side)]
+        print(f"{'':<11}{side:>6}{h['tiles']:>13.0f}{h['mib']:>11.2f}{d['mib_per_100m']:>17.2f}")
     print(
         f"re-fusion of {int(ref['keyframes'])} keyframes ({int(ref['tiles'])} tiles), CPU s, one "
         f"core: every pose moved {ref['all_moved_s']:.3f}, last fifth moved "

@@ -158,7 +158,7 @@ def fused_step(  # pragma: no cover (compiled)
     flags: np.ndarray,
     tr0: int,
     tc0: int,
-    shift: int,
+    tile: int,
     occ_mode: int,
     occ_state: np.ndarray,
     explored: np.ndarray,
@@ -180,7 +180,7 @@ def fused_step(  # pragma: no cover (compiled)
     ``x`` is the padded product grid of :func:`prepare_padded`; ``kcos = k cos θ``,
     ``ksin = k sin θ`` (``k`` = global / ego resolution, snapped cos/sin), ``cpx``/``rpy`` the
     pose's fractional lattice column/row. The state is pooled per tile of ``T x T`` cells
-    (``T = 2 ** shift``): ``lut (n_i, n_j)`` is the pool slot of each tile over the window,
+    (``T = tile``): ``lut (n_i, n_j)`` is the pool slot of each tile over the window,
     the first one starting at lattice cell ``(tr0, tc0)``; a slot < 0 is skipped (its cells
     are left unchanged), and for a slot :data:`MISSING` (an unallocated tile) the kernel sets
     ``flags[i, j] = 1`` (uint8) when some cell of it would get a visibility weight > 0, so the
@@ -208,7 +208,6 @@ def fused_step(  # pragma: no cover (compiled)
     tiny = np.float32(np.finfo(np.float32).tiny)
     y = np.empty(kch, dtype=np.float32)
     ll = np.empty(max(ncls, 1), dtype=np.float32)
-    tile = 1 << shift
     # Tile by tile (each cell is updated once per step, so the order does not matter): the
     # per-tile views are made once per tile, not once per row.
     for ti in range(lut.shape[0]):

@@ -163,7 +163,7 @@ class FusedStepper:
         lut: NDArray[np.int64],
         flags: NDArray[np.uint8],
         origin: tuple[int, int],
-        shift: int,
+        tile: int,
         params: KernelArgs,
     ) -> None:
         """Fuse the ego map last given to :meth:`load` (validated) at ``geometry`` into tiled
@@ -173,7 +173,7 @@ class FusedStepper:
         ``"occupancy/<name>"`` ``(S, T, T)``); ``lut (n_i, n_j)`` the slot of each tile over
         the window (-1: leave it; :data:`MISSING`: unallocated, and ``flags (n_i, n_j)``
         uint8 is set where the step would write); ``origin`` the lattice cell
-        ``(row, col)`` of the first tile's corner; ``T = 2 ** shift``; ``params`` from
+        ``(row, col)`` of the first tile's corner; ``T = tile``; ``params`` from
         :func:`kernel_args`.
         """
         kernels = _KERNELS
@@ -199,7 +199,7 @@ class FusedStepper:
             flags,
             origin[0],
             origin[1],
-            shift,
+            tile,
             occ_mode,
             pools[occ_name],
             pools["occupancy/explored"],

@@ -46,7 +46,7 @@ from semreg.maps.registration import (
     warp_geometry,
 )
 from semreg.maps.strategies import make_fusion
-from semreg.maps.tiles import TILE_SIZE, TileStore
+from semreg.maps.tiles import TileStore, tile_size_for
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +100,9 @@ class GlobalRegionMap(MapReadout):
         backend: ``"numba"`` (one fused compiled pass per step, for the built-in strategies
             except the Dirichlet spatial kernel), ``"numpy"`` (the reference implementation),
             or None: numba when it imports, else numpy (logged, never an error).
-        tile_size: cells per tile side, a power of two >= 8 (default :data:`TILE_SIZE`).
+        tile_size: cells per tile side, an int >= 8; None: :func:`~semreg.maps.tiles.
+            tile_size_for` the ego size and the fusion's margin (160 for L = 101), so that
+            a step touches at most four tiles.
 
     Raises:
         MapError: on bad arguments.
@@ -121,7 +123,7 @@ class GlobalRegionMap(MapReadout):
         occupancy_params: Mapping[str, Any] | None = None,
         labels: Sequence[str] | None = None,
         backend: str | Backend | None = None,
-        tile_size: int = TILE_SIZE,
+        tile_size: int | None = None,
     ) -> None:
         if size is not None and (
             isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1
@@ -131,13 +133,12 @@ class GlobalRegionMap(MapReadout):
             raise MapError(f"ego_size must be an int, got {ego_size!r}")
         if ego_size < 1:
             raise MapError(f"ego_size must be >= 1, got {ego_size}")
-        if (
+        if tile_size is not None and (
             isinstance(tile_size, bool)
             or not isinstance(tile_size, int | np.integer)
             or tile_size < 8
-            or tile_size & (tile_size - 1)
         ):
-            raise MapError(f"tile_size must be a power of two >= 8, got {tile_size!r}")
+            raise MapError(f"tile_size must be an int >= 8, got {tile_size!r}")
         res = check_float(resolution, "resolution", 0.0, 1e3, open_low=True)
         if isinstance(num_classes, bool) or not isinstance(num_classes, int | np.integer):
             raise MapError(f"num_classes must be an int, got {num_classes!r}")
@@ -172,8 +173,9 @@ class GlobalRegionMap(MapReadout):
         self.keyframes = KeyframeStore()
         self.num_integrated = 0
         self.backend = Backend.resolve(backend)
+        if tile_size is None:
+            tile_size = tile_size_for(self.ego_size, 1.0, self.fusion.margin)
         self.tile_size = int(tile_size)
-        self._shift = self.tile_size.bit_length() - 1
         self._max_cells = math.ceil(MAX_EXTENT_M / res) + 2 * self.ego_size + self.fusion.margin
         self._stepper = FusedStepper()
         self._kernel_args: KernelArgs | None = None
@@ -344,7 +346,7 @@ class GlobalRegionMap(MapReadout):
             flags = np.zeros(lut.shape, dtype=np.uint8)
             if self._kernel_args is None:
                 self._kernel_args = kernel_args(self.occupancy_layer, self.fusion)
-            args = (self._shift, self._kernel_args)
+            args = (self.tile_size, self._kernel_args)
             self._stepper.run(geometry, tiles.pools, lut, flags, origin, *args)
             if flags.any():
                 # New tiles: allocate them and run the step on them alone.

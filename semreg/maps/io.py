@@ -148,7 +148,7 @@ def load_map(
             fusion_params=fusion_params,
             occupancy_params=occ_params,
             labels=labels,
-            tile_size=int(meta.get("tile_size", 64)),
+            tile_size=int(meta["tile_size"]) if "tile_size" in meta else None,
         )
         anchor = meta["anchor"] if version == FORMAT_VERSION else meta["origin"]
         if [gmap.lattice.x0, gmap.lattice.y0] != list(anchor):

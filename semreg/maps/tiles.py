@@ -14,6 +14,7 @@ window touches in a single call.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from typing import Any
 
@@ -23,8 +24,34 @@ from numpy.typing import NDArray
 from semreg.errors import MapError
 from semreg.maps.registration import Window
 
-#: Cells per tile side. 64 cells (3.2 m at 5 cm) keeps the unused fringe of a house small.
-TILE_SIZE = 64
+#: Cells per tile side for the default 101-cell ego map (8 m at 5 cm): ``tile_size_for(101)``.
+#: A tile at least as wide as any window means a window touches at most 2 x 2 tiles, so the
+#: fused step visits at most four tiles; the price is memory at the fringe of what was seen
+#: (docs/results/maps.md, "Tile size", measures both).
+TILE_SIZE = 160
+
+#: Tile sides are rounded up to a multiple of this many cells.
+_TILE_QUANTUM = 16
+
+
+def max_window_side(ego_size: int, scale: float = 1.0, pad: int = 0) -> int:
+    """An upper bound (lattice cells) on either side of the window an ``L``-cell ego map
+    touches at any pose (:func:`~semreg.maps.registration.ego_support_window`).
+
+    The bilinear support spans ``(L + 1) · scale`` cells per ego axis; rotated, its bounding
+    box spans at most ``√2`` times that, and the window rounds outwards (one more cell) and is
+    padded by ``pad`` on both sides. ``scale`` is ego resolution / global resolution.
+    """
+    span = (int(ego_size) + 1) * float(scale) * math.sqrt(2.0)
+    return math.floor(span + 1e-6) + 2 + 2 * int(pad)
+
+
+def tile_size_for(ego_size: int, scale: float = 1.0, pad: int = 0) -> int:
+    """The smallest tile side (a multiple of 16 cells) at least :func:`max_window_side`: with
+    it any window of that ego map overlaps at most two tiles per axis, four in all."""
+    side = max_window_side(ego_size, scale, pad)
+    return max(_TILE_QUANTUM, -(-side // _TILE_QUANTUM) * _TILE_QUANTUM)
+
 
 #: Slot of the blank tile in every pool (read-only).
 BLANK_SLOT = 0
@@ -270,4 +297,11 @@ class TileStore:
         return TileStore(self.blank, self.tile_size, capacity)
 
 
-__all__ = ["BLANK_SLOT", "TILE_SIZE", "TileStore", "tile_range"]
+__all__ = [
+    "BLANK_SLOT",
+    "TILE_SIZE",
+    "TileStore",
+    "max_window_side",
+    "tile_range",
+    "tile_size_for",
+]

@@ -17,10 +17,11 @@ from semreg.geometry import GridFrame
 from semreg.maps import GlobalRegionMap, OccupancyLayer, compute_warp, fused, make_fusion
 from semreg.maps.io import DENSE_FORMAT_VERSION, FORMAT_NAME, FORMAT_VERSION, load_map
 from semreg.maps.keyframes import compress, quantize
-from semreg.maps.registration import Window
+from semreg.maps.registration import Window, ego_support_window
+from semreg.maps.tiles import TILE_SIZE, max_window_side, tile_size_for
 
 C, L, RES = 14, 101, 0.05
-T = 64
+T = TILE_SIZE
 needs_numba = pytest.mark.skipif(not fused.numba_available(), reason="numba not installed")
 BACKENDS = ["numpy", pytest.param("numba", marks=needs_numba)]
 
@@ -35,7 +36,9 @@ def marked_ego(i: int, j: int, label: int = 3) -> np.ndarray:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("theta", [0.0, math.pi / 2, math.pi, -math.pi / 2])
-@pytest.mark.parametrize(("row", "col"), [(0, 0), (-1, -1), (-64, 63), (63, -65), (-129, 128)])
+@pytest.mark.parametrize(
+    ("row", "col"), [(0, 0), (-1, -1), (-T, T - 1), (T - 1, -T - 1), (-2 * T - 1, 2 * T)]
+)
 def test_a_marked_cell_lands_on_the_analytic_lattice_cell(
     backend: str, theta: float, row: int, col: int
 ) -> None:
@@ -117,7 +120,7 @@ def test_the_map_grows_in_all_four_directions(backend: str) -> None:
     ego = one_hot_ego(5)
     gmap.integrate(ego, np.zeros(3))
     first = gmap.extent()
-    for k, (x, y) in enumerate([(40.0, 0.0), (-40.0, 0.0), (0.0, 40.0), (0.0, -40.0)]):
+    for k, (x, y) in enumerate([(80.0, 0.0), (-80.0, 0.0), (0.0, 80.0), (0.0, -80.0)]):
         before = gmap.extent()
         label = 6 + k
         gmap.integrate(one_hot_ego(label), np.array([x, y, 0.0]))
@@ -136,6 +139,50 @@ def test_the_map_grows_in_all_four_directions(backend: str) -> None:
     assert gmap.num_tiles * 10 < tiles_in_box
     assert first.shape[0] < after.shape[0] and first.shape[1] < after.shape[1]
     assert gmap.frame.shape == after.shape
+
+
+@pytest.mark.parametrize(("ego_size", "pad"), [(101, 0), (101, 3), (64, 0), (33, 2)])
+def test_any_window_touches_at_most_four_tiles(ego_size: int, pad: int) -> None:
+    """Seeded random poses (any heading, off-lattice positions, negative coordinates): the
+    window never exceeds the bound, and with the derived tile side it overlaps <= 2 x 2 tiles."""
+    rng = np.random.default_rng(ego_size + pad)
+    t = tile_size_for(ego_size, 1.0, pad)
+    gmap = GlobalRegionMap(ego_size=ego_size)
+    lattice = gmap.lattice
+    widest = 0
+    for _ in range(400):
+        pose = np.array([rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(-4, 4)])
+        win = ego_support_window(pose, lattice, ego_size, RES, pad)
+        widest = max(widest, *win.shape)
+        rows = win.r1 - 1 - (win.r0 // t) * t
+        cols = win.c1 - 1 - (win.c0 // t) * t
+        assert rows // t <= 1 and cols // t <= 1, (pose, win)
+    assert widest <= max_window_side(ego_size, 1.0, pad) <= t
+    assert widest > max_window_side(ego_size, 1.0, pad) - 3  # the bound is tight
+    if pad == 0:
+        assert gmap.tile_size == t
+        win = gmap.window_for(np.array([0.01, -0.02, math.pi / 4]))
+        assert len(gmap._tiles.keys_over(win)) <= 4
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_state_does_not_depend_on_the_tile_size(backend: str) -> None:
+    """Lattice arithmetic per cell: 64-cell, odd-sized and default tiles give one map."""
+    rng = np.random.default_rng(7)
+    poses = [
+        np.array([rng.uniform(-9, 9), rng.uniform(-9, 9), rng.uniform(-4, 4)]) for _ in range(5)
+    ]
+    egos = [random_ego(rng) for _ in poses]
+    states = []
+    for tile in (64, 100, None):
+        gmap = GlobalRegionMap(fusion="dirichlet", backend=backend, tile_size=tile)
+        for ego, pose in zip(egos, poses, strict=True):
+            gmap.integrate(ego, pose)
+        states.append(gmap.state_over(Window(-300, 300, -300, 300)))
+    assert states[2]["fusion/evidence"].max() > 0
+    for other in states[:2]:
+        for key, arr in states[2].items():
+            np.testing.assert_array_equal(other[key], arr, err_msg=key)
 
 
 def test_reads_never_allocate() -> None:
