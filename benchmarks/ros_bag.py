@@ -198,11 +198,11 @@ def agreement(house: int, steps: int, image_size: int, noise: str, workdir: Path
     t0 = time.perf_counter()
     rec = record_episode(workdir / f"bag_{noise}", house, steps, image_size=image_size, noise=noise)
     t1 = time.perf_counter()
-    res = map_bag(rec.path, workdir / f"map_{noise}", map_size=1201)
+    res = map_bag(rec.path, workdir / f"map_{noise}")
     t2 = time.perf_counter()
     reader = BagReader(rec.path)
     control = OnlineRegionMapper.from_config(
-        bag_config(reader, map_size=1201), initial_pose=reader.plan.odom_poses[0]
+        bag_config(reader), initial_pose=reader.plan.odom_poses[0]
     )
     rounding = 0.0
     for k, obs in enumerate(reader):

@@ -75,8 +75,13 @@ def map_command(
         float, typer.Option("--camera-pitch", help="Bag: camera tilt, degrees (+ = down).")
     ] = 0.0,
     map_size: Annotated[
-        int, typer.Option("--map-size", min=3, help="Bag: global map side (5 cm cells).")
-    ] = 801,
+        int | None,
+        typer.Option(
+            "--map-size",
+            min=3,
+            help="Bag: a fixed global map side (5 cm cells); default: the map grows.",
+        ),
+    ] = None,
     rerun: Annotated[
         str | None,
         typer.Option("--rerun", help="Log every step to rerun: a PATH.rrd, or 'spawn'."),

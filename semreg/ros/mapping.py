@@ -13,6 +13,11 @@ of a simulated run less the ground-truth metrics:
 * ``map.json`` (frames, skipped frames, timings, pose errors when the bag has ground truth),
   ``config.json`` (the online config used) and the ``run.json`` manifest.
 
+The configuration is the library's online default (:class:`~semreg.online.OnlineConfig`,
+the one a simulated run uses) with only the camera taken from the bag: every strategy left
+unnamed here stays the default's, and the map has no size (it grows with the path), so a
+recorded episode maps to the same map as the direct run.
+
 Nothing is written before the last frame is mapped: a bad frame half-way leaves the folder as
 it was (a folder this call created is removed again).
 """
@@ -29,12 +34,9 @@ import numpy as np
 
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError
-from semreg.online.config import DEFAULT_EGO_KIND
 from semreg.ros.reader import DEPTH_TOPIC, INFO_TOPIC, ODOM_TOPIC, RGB_TOPIC, BagReader
 
 MANIFEST = "run.json"
-#: Side (cells) of the global map of a bag run: 40 m at 5 cm, centred on the start.
-BAG_MAP_SIZE = 801
 
 
 @dataclass
@@ -51,25 +53,39 @@ class BagMapResult:
 def bag_config(
     reader: BagReader,
     *,
-    fusion: str = "dirichlet",
-    localization: str = "pose_graph",
-    ego: str = DEFAULT_EGO_KIND.value,
+    fusion: str | None = None,
+    localization: str | None = None,
+    ego: str | None = None,
     camera_height: float = 1.25,
     camera_pitch_deg: float = 0.0,
-    map_size: int = BAG_MAP_SIZE,
+    map_size: int | None = None,
     online: Any = None,
 ) -> Any:
     """The :class:`~semreg.online.OnlineConfig` of a bag run: ``online`` (default the
-    library's) with the camera from the bag's intrinsics and the given mount, the named
-    strategies and a ``map_size`` map centred on the first odometry pose (on the 5 cm
-    lattice)."""
+    library's) with the camera from the bag's intrinsics and the given mount.
+
+    ``fusion`` / ``localization`` / ``ego`` name strategies to use instead of ``online``'s
+    (None keeps them: no second set of defaults that could drift from the direct run's);
+    ``map_size`` gives the map a fixed view frame of that many cells centred on the first
+    odometry pose (on the 5 cm lattice); None (default) keeps ``online``'s map section, a
+    map that grows with the path like a simulated run's.
+    """
     from semreg.online.config import OnlineConfig
 
     base = online if online is not None else OnlineConfig()
     k = reader.intrinsics
-    res = base.map.resolution
-    start = reader.plan.odom_poses[0]
-    center = (float(np.round(start[0] / res) * res), float(np.round(start[1] / res) * res))
+    sections: dict[str, dict[str, Any]] = {"map": {}}
+    if fusion is not None:
+        sections["map"]["fusion"] = fusion
+    if localization is not None:
+        sections["localization"] = {"mode": localization}
+    if ego is not None:
+        sections["ego"] = {"kind": ego}
+    if map_size is not None:
+        res = base.map.resolution
+        start = reader.plan.odom_poses[0]
+        center = (float(np.round(start[0] / res) * res), float(np.round(start[1] / res) * res))
+        sections["map"].update(size=map_size, center=center)
     return base.updated(
         camera={
             "width": k.width,
@@ -81,9 +97,7 @@ def bag_config(
             "camera_height": camera_height,
             "camera_pitch_deg": camera_pitch_deg,
         },
-        map={"fusion": fusion, "size": map_size, "center": center},
-        localization={"mode": localization},
-        ego={"kind": ego},
+        **sections,
     )
 
 
@@ -96,12 +110,12 @@ def map_bag(
     info_topic: str = INFO_TOPIC,
     odom_topic: str = ODOM_TOPIC,
     missing_odometry: str = "skip",
-    fusion: str = "dirichlet",
-    localization: str = "pose_graph",
-    ego: str = DEFAULT_EGO_KIND.value,
+    fusion: str | None = None,
+    localization: str | None = None,
+    ego: str | None = None,
     camera_height: float = 1.25,
     camera_pitch_deg: float = 0.0,
-    map_size: int = BAG_MAP_SIZE,
+    map_size: int | None = None,
     max_frames: int | None = None,
     online: Any = None,
     classifier: Any = None,
@@ -113,8 +127,9 @@ def map_bag(
     """Map ``bag`` into ``out_dir`` (see the module docstring).
 
     Topics as :class:`BagReader`; ``missing_odometry`` ``"skip"`` (count) or ``"raise"``;
-    ``fusion`` / ``localization`` / ``ego`` name the strategies; ``camera_height`` (m) and
-    ``camera_pitch_deg`` (positive down) the camera mount; ``map_size`` cells per side;
+    ``fusion`` / ``localization`` / ``ego`` name the strategies (None: the online config's,
+    as in a simulated run); ``camera_height`` (m) and ``camera_pitch_deg`` (positive down)
+    the camera mount; ``map_size`` a fixed view frame (cells per side; None: the map grows);
     ``max_frames`` maps only the first frames; ``progress(done, total)`` after each frame;
     ``rerun`` a ``.rrd`` path or ``"spawn"`` to log every step (the ``rerun`` extra).
 
@@ -136,8 +151,6 @@ def map_bag(
         odom_topic=odom_topic,
         missing_odometry=missing_odometry,
     )
-    if localization == "ground_truth" and reader.plan.gt_poses is None:
-        raise ConfigError(f"{reader.path} has no ground truth; choose another --localization")
     config = bag_config(
         reader,
         fusion=fusion,
@@ -148,6 +161,8 @@ def map_bag(
         map_size=map_size,
         online=online,
     )
+    if config.localization.mode.value == "ground_truth" and reader.plan.gt_poses is None:
+        raise ConfigError(f"{reader.path} has no ground truth; choose another --localization")
     if rerun is not None:
         check_rerun_target(rerun)
     d = Path(out_dir)

@@ -1,5 +1,7 @@
-"""``semreg sim record`` → ``semreg map --bag`` end to end on a 30-step episode: the bag
-holds the episode, and mapping it repeats the direct run (map and trajectory)."""
+"""``semreg sim record`` → ``semreg map --bag`` end to end on a 30-step episode under the
+``actuation_only`` noise preset: the bag holds the episode, mapping it (CLI and library
+function, each with its own defaults) uses the direct run's configuration and repeats its
+map and trajectory."""
 
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from semreg.online.cli import app as online_app
 from semreg.ros import BagReader
 from semreg.sim.cli import app as sim_app
 
-STEPS, SIZE, HOUSE = 30, 48, 1007
+STEPS, SIZE, HOUSE, NOISE = 30, 48, 1007, "actuation_only"
 
 
 def _needs_classifier() -> None:
@@ -36,7 +38,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Any:
     from semreg.ros.record import record_episode
 
     out = tmp_path_factory.mktemp("rec") / "bag"
-    return record_episode(out, HOUSE, STEPS, image_size=SIZE)
+    return record_episode(out, HOUSE, STEPS, image_size=SIZE, noise=NOISE)
 
 
 def test_recorded_bag_holds_the_episode(recorded: Any) -> None:
@@ -68,14 +70,50 @@ def _agreement(direct: Any, bag: Any) -> tuple[float, int]:
     return float(same.mean()), int(rr.size)
 
 
+def _differences(a: Any, b: Any) -> set[str]:
+    """Dotted names of the fields where two online configs differ (map size/centre, ego
+    kind, fusion, localisation mode, sensor profile and options all count)."""
+    out: set[str] = set()
+
+    def walk(x: Any, y: Any, name: str) -> None:
+        if isinstance(x, dict) and isinstance(y, dict):
+            for key in set(x) | set(y):
+                walk(x.get(key), y.get(key), f"{name}.{key}" if name else key)
+        elif x != y:
+            out.add(name)
+
+    walk(a.model_dump(mode="json"), b.model_dump(mode="json"), "")
+    return out
+
+
+def test_map_bag_with_its_defaults_is_the_direct_run(recorded: Any, tmp_path: Path) -> None:
+    """The library function, called with nothing but the bag, maps with the direct run's
+    configuration (the camera's K given in place of its hfov, the same numbers) and gives
+    its map and trajectory; before, its own defaults picked another ego mapper than the
+    simulated run's and a fixed-size map, which halved the agreement of a noisy episode."""
+    from semreg.ros.mapping import map_bag
+
+    res = map_bag(recorded.path, tmp_path / "map")
+    direct = recorded.episode
+    assert _differences(direct.mapper.config, res.mapper.config) == {
+        "camera.cx", "camera.cy", "camera.fx", "camera.fy"
+    }  # fmt: skip
+    assert res.mapper.config.camera.intrinsics() == direct.mapper.config.camera.intrinsics()
+    assert any(e["kind"] == "fallback" for e in direct.events)  # the noise reached the localiser
+    est = res.mapper.trajectories.as_arrays()["estimate"]
+    assert np.abs(est - direct.trajectories["estimate"]).max() < 1e-3
+    agree, cells = _agreement(direct.mapper, res.mapper)
+    assert cells > 500 and agree >= 0.99
+
+
 def test_map_bag_cli_repeats_the_direct_run(recorded: Any, tmp_path: Path) -> None:
     from localization.trajectory import read_tum
-    from semreg.online import OnlineRegionMapper
+    from semreg.online import OnlineConfig, OnlineRegionMapper
     from semreg.viz.rerun_log import ENTITY_PATHS, recorded_entity_paths
 
     out = tmp_path / "map"
     rrd = out / "live.rrd"
-    args = ["map", "--bag", str(recorded.path), "--out", str(out), "--map-size", "401"]
+    args = ["map", "--bag", str(recorded.path), "--out", str(out)]
     res = CliRunner().invoke(online_app, [*args, "--rerun", str(rrd)])
     assert res.exit_code == 0, res.output
     manifest = json.loads((out / "run.json").read_text())
@@ -102,6 +140,13 @@ def test_map_bag_cli_repeats_the_direct_run(recorded: Any, tmp_path: Path) -> No
     assert np.abs(est[:, :2] - direct.trajectories["estimate"][:, :2]).max() < 1e-3
     agree, cells = _agreement(direct.mapper, OnlineRegionMapper.load(out / "map.semreg"))
     assert cells > 500 and agree >= 0.99
+    used = OnlineConfig.model_validate(json.loads((out / "config.json").read_text()))
+    assert _differences(direct.mapper.config, used) == {
+        "camera.cx",
+        "camera.cy",
+        "camera.fx",
+        "camera.fy",
+    }
     paths = recorded_entity_paths(rrd)
     expected = {ENTITY_PATHS[k] for k in ("rgb", "depth", "ego", "regions", "uncertainty")}
     expected |= {ENTITY_PATHS[k] for k in ("estimate", "ground_truth", "edges")}
