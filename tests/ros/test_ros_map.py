@@ -89,8 +89,8 @@ def _differences(a: Any, b: Any) -> set[str]:
 def test_map_bag_with_its_defaults_is_the_direct_run(recorded: Any, tmp_path: Path) -> None:
     """The library function, called with nothing but the bag, maps with the direct run's
     configuration (the camera's K given in place of its hfov, the same numbers) and gives
-    its map and trajectory; before, its own defaults picked another ego mapper than the
-    simulated run's and a fixed-size map, which halved the agreement of a noisy episode."""
+    its map and trajectory. The bag path keeps no defaults of its own: another ego mapper
+    alone moves the argmax of ~40 % of a noisy episode's cells (docs/results/ros.md)."""
     from semreg.ros.mapping import map_bag
 
     res = map_bag(recorded.path, tmp_path / "map")
