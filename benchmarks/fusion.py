@@ -113,9 +113,14 @@ def best_pass_ms(steps: dict[str, Callable[[int], None]], n: int, passes: int) -
     return {name: v * 1e3 for name, v in best.items()}
 
 
-def map_step(fusion: str, egos: list, poses: list, backend: str = "numpy") -> Callable[[int], None]:
-    """One :meth:`GlobalRegionMap.integrate` per call on the tiled map (no size)."""
-    gmap = GlobalRegionMap(num_classes=egos[0].shape[0] - 2, fusion=fusion, backend=backend)
+def map_step(
+    fusion: str, egos: list, poses: list, backend: str = "numpy", tile_size: int | None = None
+) -> Callable[[int], None]:
+    """One :meth:`GlobalRegionMap.integrate` per call on the tiled map (no size; tiles of
+    ``tile_size`` cells, None = the default)."""
+    gmap = GlobalRegionMap(
+        num_classes=egos[0].shape[0] - 2, fusion=fusion, backend=backend, tile_size=tile_size
+    )
 
     def step(k: int) -> None:
         gmap.integrate(egos[k % len(egos)], poses[k])
@@ -254,6 +259,12 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     parser.add_argument("--passes", type=int, default=5, help="timed passes (best is kept)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    parser.add_argument(
+        "--other-tile",
+        type=int,
+        default=64,
+        help="also time the numba step with tiles of this side (0: skip)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     num_classes, ego_size = 14, 101
@@ -270,13 +281,19 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     full_ms = time_full_map(size, egos[0], poses[-1], reps)
     reg_ms = best_pass_ms({"reg": registration_step(size, egos, poses)}, steps, passes)["reg"]
     rows = []
+    tile_ratios: dict[str, float] = {}
     for fusion in FUSIONS:
         timers = {"memcpy": memcpy_step(fusion, size, egos, poses)}
         if numba_available():
             timers["dense"] = dense_numba_step(fusion, size, egos, poses)
         for b in backends:
             timers[b] = map_step(fusion, egos, poses, b)
+        other = f"numba_T{args.other_tile}"
+        if numba_available() and args.other_tile:
+            timers[other] = map_step(fusion, egos, poses, "numba", args.other_tile)
         times = best_pass_ms(timers, steps, passes)
+        if other in times:
+            tile_ratios[fusion] = times["numba"] / times[other]
         for b in backends:
             ms = times[b]
             rows.append(
@@ -313,6 +330,8 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
         for fusion in FUSIONS:
             by = {r.backend: r.ms_per_step for r in rows if r.fusion == fusion}
             print(f"{fusion}: numpy / numba step time = {by['numpy'] / by['numba']:.2f}")
+    for fusion, ratio in tile_ratios.items():
+        print(f"{fusion}: numba step, T = {TILE_SIZE} / T = {args.other_tile}: {ratio:.2f}")
     if args.json:
         atomic_write_json(
             args.json,
@@ -321,6 +340,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
                 "full_map_ms": full_ms,
                 "compile_s": compile_s,
                 "rows": [asdict(r) for r in rows],
+                "tile_size": TILE_SIZE,
+                "other_tile": args.other_tile,
+                "numba_ratio_to_other_tile": tile_ratios,
             },
         )
     return rows

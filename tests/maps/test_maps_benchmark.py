@@ -41,4 +41,9 @@ def test_memory_benchmark_quick_runs(capsys) -> None:
     assert 0 < ex["keyframes_mib"] < ex["dense_keyframes_mib"]
     assert drive["mib_per_100m"] > 0 and drive["tiles"] > 0
     assert ref["all_moved_s"] > 0 and ref["keyframes"] == 30
+    # the tile counts of other sides come from the written cells; for the map's own side
+    # that count is the map's real allocation
+    own = str(ex["tile_size"])
+    assert ex["by_tile_side"][own]["tiles"] == ex["tiles"]
+    assert drive["by_tile_side"][own]["tiles"] == drive["tiles"]
     assert "MiB per 100 m" in capsys.readouterr().out
