@@ -1,6 +1,6 @@
 """Map-layer memory and re-fusion time: the tiled map against the dense one, in one run.
 
-* **Exploration**: an online episode (simulator, frontier explorer, projection ego maps, the
+* **Exploration**: an online episode (simulator, frontier explorer, ``--ego`` ego maps, the
   shipped classifier, ground-truth poses, Dirichlet fusion, keyframes kept) of ``--steps``
   steps in the largest of the first ``--houses`` generated houses. Reported: the map state
   (allocated tiles) and the keyframe store, beside what the dense map the episode runner
@@ -79,7 +79,7 @@ def cone_ego(rng: np.random.Generator, one_distribution: bool) -> NDArray[np.flo
     return ego
 
 
-def exploration(steps: int, houses: int, image_size: int) -> dict[str, Any]:
+def exploration(steps: int, houses: int, image_size: int, ego: str | None) -> dict[str, Any]:
     from evaluation.episodes import map_section_for, run_episode
     from semreg.online import OnlineConfig
     from semreg.sim.house import HouseConfig, generate_house
@@ -88,6 +88,8 @@ def exploration(steps: int, houses: int, image_size: int) -> dict[str, Any]:
     seed = max(sizes, key=lambda s: sizes[s].rows * sizes[s].cols)
     frame = sizes[seed]
     online = OnlineConfig.build(map={"fusion": "dirichlet", "keep_keyframes": True})
+    if ego is not None:
+        online = online.updated(ego={"kind": ego})
     res = run_episode(
         seed, steps=steps, localization="ground_truth", image_size=image_size, online=online
     )
@@ -98,6 +100,7 @@ def exploration(steps: int, houses: int, image_size: int) -> dict[str, Any]:
     dense_keyframes = len(gmap.keyframes) * (C + 2) * L * L * 2
     return {
         "house_seed": seed,
+        "ego": online.ego.kind.value,
         "house_m": [frame.cols * 0.05, frame.rows * 0.05],
         "steps": res.steps_run,
         "tiles": gmap.num_tiles,
@@ -191,6 +194,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--km", type=float, default=1.0, help="length of the drive")
     parser.add_argument("--keyframes", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ego", default=None, help="ego mapper kind (default: the online one)")
     parser.add_argument("--json", default=None, help="also write the results to this file")
     args = parser.parse_args(argv)
     if args.quick:
@@ -198,12 +202,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     from semreg.maps.fused import warm_up
 
     warm_up()
-    ex = exploration(args.steps, args.houses, 128)
+    ex = exploration(args.steps, args.houses, 128, args.ego)
     drive = long_drive(args.km, args.seed)
     ref = refusion(args.keyframes, args.seed)
     print(
         f"exploration: house {ex['house_seed']} ({ex['house_m'][0]:.1f} x {ex['house_m'][1]:.1f}"
-        f" m), {ex['steps']} steps, Dirichlet, keyframes kept"
+        f" m), {ex['steps']} steps, {ex['ego']} ego maps, Dirichlet, keyframes kept"
     )
     print(f"{'':<24}{'tiled':>10}{'dense':>10}{'ratio':>8}")
     for name, a, b in (

@@ -66,6 +66,8 @@ def prepare_padded(
     one = np.float32(1.0)
     suspect = False
     # Row by row: the reads run along ego rows, the strided writes stay in one output row.
+    # The screens are branch-free ORs of comparisons (no short-circuit): the compiler then
+    # vectorises them, which halves this pass (docs/results/maps.md, "Tile side").
     for a in range(size):
         for b in range(size):
             scale[a, b] = ego[2, a, b]
@@ -75,13 +77,11 @@ def prepare_padded(
         for ch in range(k):
             for b in range(size):
                 v = ego[ch, a, b]
-                if not (v >= zero and v <= one):  # also NaN and inf
-                    suspect = True
+                suspect |= (v < zero) | (v > one) | (v != v)  # out of [0, 1], inf or NaN
         for b in range(size):
             total = scale[a, b]
             e = ego[1, a, b]
-            if e > zero and not abs(np.float32(total - one)) <= tol:
-                suspect = True
+            suspect |= (e > zero) & (not abs(np.float32(total - one)) <= tol)
             scale[a, b] = np.float32(e / total) if total > zero else zero
             out[a + 1, b + 1, 0] = np.float32(ego[0, a, b] * e)
             out[a + 1, b + 1, 1] = e
