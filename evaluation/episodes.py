@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 #: Stages timed per step (seconds): the mapper's four plus the simulator and the explorer.
 STAGES: tuple[str, ...] = ("render", *MAPPER_STAGES, "plan")
 #: Metric names in every result (see :func:`evaluate_region_map`).
-MAP_METRICS: tuple[str, ...] = ("maskAcc", "ovrAcc", "IoU", "ECE", "NLL")
+MAP_METRICS: tuple[str, ...] = ("maskAcc", "ovrAcc", "IoU", "ECE", "NLL", "ovrAcc_labelled")
 
 ProgressFn = Callable[[int, int], None]
 StepHook = Callable[[Mapping[str, Any], Any], None]
@@ -390,16 +390,18 @@ def gt_on_frame(house: Any, frame: Any) -> tuple[NDArray[np.int16], NDArray[np.b
 def evaluate_region_map(rmap: RegionMap, house: Any) -> dict[str, float]:
     """Metrics of a region map against a house's ground truth (:func:`evaluation.metrics.
     evaluate` on the map's frame): maskAcc (accuracy over GT-labelled cells the map explored),
-    ovrAcc (over all GT-labelled cells, unexplored counted wrong), IoU (mean over GT classes
-    present), ECE and NLL (nats) of the fused distribution on explored GT cells, and
+    ovrAcc (over the house's whole navigable area, unexplored counted wrong: the seed's
+    definition), ``ovrAcc_labelled`` (over every GT-labelled cell instead), IoU (mean over GT
+    classes present), ECE and NLL (nats) of the fused distribution on explored GT cells, and
     ``gt_coverage`` (explored fraction of the GT-labelled cells)."""
     from evaluation.metrics import evaluate
 
-    gt, _ = gt_on_frame(house, rmap.frame)
-    m = evaluate(rmap.probabilities, rmap.explored, gt)
+    gt, nav = gt_on_frame(house, rmap.frame)
+    m = evaluate(rmap.probabilities, rmap.explored, gt, navigable=nav)
     return {
         "maskAcc": float(m.mask_acc),
         "ovrAcc": float(m.ovr_acc),
+        "ovrAcc_labelled": float(m.ovr_acc_labelled),
         "IoU": float(m.miou),
         "ECE": float(m.ece),
         "NLL": float(m.nll),

@@ -12,8 +12,12 @@ Definitions (the seed's online metrics plus calibration):
 
 * **maskAcc** ``= |V ∩ E ∩ {pred = gt}| / |V ∩ E|``: accuracy over ground-truth cells the agent
   explored (NaN if it explored none).
-* **ovrAcc** ``= |V ∩ {pred = gt}| / |V|``: accuracy over all ground-truth cells, unexplored
-  ones counted wrong.
+* ``nav``: the house's navigable cells ``N`` (floor the agent could stand on).
+* **ovrAcc** ``= |N ∩ {pred = gt}| / |N|``: accuracy over the entire navigable area, unexplored
+  cells (and navigable cells without a region) counted wrong: the seed's definition. Without a
+  navigable mask, ``N = V``.
+* **ovrAcc_labelled** ``= |V ∩ {pred = gt}| / |V|``: the same over every region-labelled cell
+  (furniture footprints included); kept under this name for comparison with older tables.
 * **IoU** for class k present in the ground truth (``|{gt = k}| > 0``):
   ``|{pred = k} ∩ {gt = k}| / |({pred = k} ∩ V) ∪ {gt = k}|``, over the whole ground-truth map
   (unexplored ground-truth cells are misses; predictions on cells without ground truth are
@@ -51,6 +55,7 @@ class MapMetrics:
     """Result of :func:`evaluate` (fractions in ``[0, 1]``, NaN where undefined)."""
 
     mask_acc: float
+    #: ovrAcc over the navigable area (the seed's definition; module docstring).
     ovr_acc: float
     miou: float
     #: IoU per label name, for the classes present in the ground truth.
@@ -61,6 +66,10 @@ class MapMetrics:
     num_gt_cells: int = 0
     num_explored_gt_cells: int = 0
     coverage: float = float("nan")
+    #: ovrAcc over every region-labelled cell (``V``), the older denominator.
+    ovr_acc_labelled: float = float("nan")
+    #: |N|: navigable cells of the ovrAcc denominator.
+    num_navigable_cells: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (JSON-serialisable)."""
@@ -96,12 +105,28 @@ def mask_accuracy(pred: ArrayLike, gt: ArrayLike) -> float:
     return float((p[sel] == g[sel]).sum() / n) if n else float("nan")
 
 
-def overall_accuracy(pred: ArrayLike, gt: ArrayLike) -> float:
-    """ovrAcc ``|V ∩ {pred = gt}| / |V|`` (unexplored counts wrong; NaN if ``V`` empty)."""
+def overall_accuracy(pred: ArrayLike, gt: ArrayLike, navigable: ArrayLike | None = None) -> float:
+    """ovrAcc ``|N ∩ {pred = gt}| / |N|`` over the navigable mask ``navigable`` (bool
+    ``(H, W)``; unexplored cells and navigable cells without a region count wrong); with
+    ``navigable=None``, ``N = V`` (:func:`overall_accuracy_labelled`). NaN if ``N`` is empty."""
     p, g = _pair(pred, gt)
-    sel = g >= 0
+    if navigable is None:
+        sel = g >= 0
+    else:
+        sel = np.asarray(navigable)
+        if sel.shape != g.shape or sel.dtype != np.bool_:
+            raise MetricsError(
+                f"navigable must be a bool {g.shape} mask, got {sel.dtype}{sel.shape}"
+            )
     n = int(sel.sum())
-    return float((p[sel] == g[sel]).sum() / n) if n else float("nan")
+    hit = (p[sel] == g[sel]) & (g[sel] >= 0)
+    return float(hit.sum() / n) if n else float("nan")
+
+
+def overall_accuracy_labelled(pred: ArrayLike, gt: ArrayLike) -> float:
+    """ovrAcc over every region-labelled cell, ``|V ∩ {pred = gt}| / |V|`` (the older
+    denominator; NaN if ``V`` is empty)."""
+    return overall_accuracy(pred, gt, None)
 
 
 def iou_per_class(pred: ArrayLike, gt: ArrayLike, num_classes: int) -> NDArray[np.float64]:
@@ -204,6 +229,7 @@ def evaluate(
     gt: ArrayLike,
     labels: tuple[str, ...] | None = None,
     n_bins: int = 15,
+    navigable: ArrayLike | None = None,
 ) -> MapMetrics:
     """All metrics for a fused map on the ground truth's grid.
 
@@ -213,6 +239,7 @@ def evaluate(
         gt: ``(H, W)`` ground-truth label ids, ``-1`` without region.
         labels: names for ``per_class_iou`` (default semreg's labels when C = 14).
         n_bins: ECE bins.
+        navigable: ``(H, W)`` bool navigable mask ``N`` of ovrAcc (None: ``N = V``).
     """
     pr = np.asarray(probs)
     g = _label_grid(gt, "gt")
@@ -231,7 +258,7 @@ def evaluate(
     n_ex = int(((g >= 0) & ex).sum())
     return MapMetrics(
         mask_acc=mask_accuracy(pred, g),
-        ovr_acc=overall_accuracy(pred, g),
+        ovr_acc=overall_accuracy(pred, g, navigable),
         miou=mean_iou(pred, g, num_classes),
         per_class_iou={names[k]: float(v) for k, v in enumerate(ious) if np.isfinite(v)},
         ece=expected_calibration_error(pr, g, ex, n_bins),
@@ -239,6 +266,8 @@ def evaluate(
         num_gt_cells=n_gt,
         num_explored_gt_cells=n_ex,
         coverage=n_ex / n_gt if n_gt else float("nan"),
+        ovr_acc_labelled=overall_accuracy_labelled(pred, g),
+        num_navigable_cells=n_gt if navigable is None else int(np.asarray(navigable).sum()),
     )
 
 

@@ -26,6 +26,7 @@ _SUBAPPS: list[tuple[str, str, str]] = [
     ("semreg.data.cli", "app", "dataset"),
     ("semreg.classify.cli", "app", "classify"),
     ("semreg.mapper.cli", "app", "mapper"),
+    ("evaluation.cli", "app", "eval"),
 ]
 # Explicit registry of top-level commands: (module, function, command name).
 _COMMANDS: list[tuple[str, str, str]] = [

@@ -127,3 +127,24 @@ def test_evaluate_map_against_a_house_grid() -> None:
     assert res.per_class_iou["hallway"] == pytest.approx(1.0)  # seen exactly where it is
     assert res.per_class_iou["bedroom"] == 0.0
     assert res.nll == pytest.approx(0.0, abs=1e-6)
+
+
+def test_ovr_acc_divides_by_the_navigable_area() -> None:
+    # Navigable: 5 cells, one of them without a region (a doorway, gt -1) and one
+    # unexplored; correct there: the three explored labelled cells other than the mistake.
+    nav = np.array([[True, True, False, True], [True, False, False, True]])
+    # N = {(0,0),(0,1),(0,3),(1,0),(1,3)}: (0,0) ok, (0,1) ok, (0,3) wrong (0 vs 1),
+    # (1,0) unexplored, (1,3) gt -1 → 2 correct of 5.
+    assert overall_accuracy(PRED, GT, nav) == pytest.approx(2 / 5)
+    from evaluation.metrics import overall_accuracy_labelled
+
+    assert overall_accuracy_labelled(PRED, GT) == pytest.approx(5 / 7)
+    probs = np.zeros((2, 2, 4), np.float32)
+    lab = np.where(PRED >= 0, PRED, 0)
+    probs[0], probs[1] = lab == 0, lab == 1
+    res = evaluate(probs, PRED >= 0, GT, labels=("a", "b"), navigable=nav)
+    assert res.ovr_acc == pytest.approx(2 / 5)
+    assert res.ovr_acc_labelled == pytest.approx(5 / 7)
+    assert res.num_navigable_cells == 5
+    with pytest.raises(MetricsError):
+        overall_accuracy(PRED, GT, nav[:, :3])
