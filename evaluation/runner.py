@@ -307,6 +307,9 @@ def _run_ray(
             ray.init(address=address)
         else:
             # A local instance: its workers import this checkout, as the driver does.
+            # Ray starts its workers niced by default; on a machine shared with other jobs a
+            # local instance's runs would then starve behind them.
+            os.environ.setdefault("RAY_worker_niceness", "0")
             root = str(Path(__file__).resolve().parents[1])
             path = os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]).strip(os.pathsep)
             ray.init(
@@ -317,7 +320,8 @@ def _run_ray(
             )
         started = True
     try:
-        remote = ray.remote(num_cpus=1)(execute_run)
+        # No silent retries: a run that raises is an error to report, not to repeat.
+        remote = ray.remote(num_cpus=1, max_retries=0)(execute_run)
         refs = {remote.remote(*args): key for key, args in jobs}
         pending = list(refs)
         while pending:

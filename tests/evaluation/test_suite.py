@@ -100,7 +100,7 @@ def test_corrupt_run_file_is_reported_and_recomputed(sweep: dict[str, Any]) -> N
     # Deterministic: the recomputed run equals the lost one (timing aside).
     for d in (good, again):
         d["result"].pop("wall_s")
-    assert again == good
+    assert json.dumps(again, sort_keys=True) == json.dumps(good, sort_keys=True)
 
 
 def test_foreign_or_occupied_folders_are_refused(sweep: dict[str, Any], tmp_path: Path) -> None:
@@ -221,4 +221,6 @@ def test_ray_executor_matches_local(tmp_path: Path) -> None:
     ray_rep = run_experiment(exp, [1100], out=tmp_path / "ray", executor="ray", **kw)
     a, b = local.runs[RunKey("clean", 1100, 0)], ray_rep.runs[RunKey("clean", 1100, 0)]
     a.pop("wall_s"), b.pop("wall_s")
-    assert a == b
+    # Compared as JSON text: empty reliability bins are NaN, and NaN != NaN as objects.
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert a["results"] and a["actions"]
