@@ -13,10 +13,10 @@ cd "$(dirname "$0")/../.."
   echo
   echo "| area | source |"
   echo "| --- | --- |"
-  for f in sim explore data classify mapper maps localization online ros reliability; do
+  for f in sim explore data classify mapper maps localization online evaluation ros reliability; do
     [ -f docs/results/$f.md ] && echo "| $f | [docs/results/$f.md](results/$f.md) |"
   done
-  for f in sim explore data classify mapper maps localization online ros reliability; do
+  for f in sim explore data classify mapper maps localization online evaluation ros reliability; do
     [ -f docs/results/$f.md ] || continue
     echo
     # Demote every heading one level so the areas nest under this page's title.
