@@ -200,3 +200,11 @@ def fusion(
     _run(
         "fusion", cfg, houses, seed_start, seeds, out, resume, workers, executor, address, settings
     )
+
+
+@app.command()
+def summary(out: Out) -> None:
+    """Rebuild a run folder's summary (CSV, Markdown, figures) from its run files."""
+    from evaluation.runner import resummarize
+
+    typer.echo(resummarize(out).get("markdown", ""))

@@ -50,6 +50,7 @@ __all__ = [
     "RunReport",
     "config_hash",
     "execute_run",
+    "resummarize",
     "run_experiment",
 ]
 
@@ -472,3 +473,24 @@ def write_summary(
             figures(folder, runs, summary)
         except Exception as exc:  # a figure must never cost the tables
             log.warning("figures failed: %s", exc)
+
+
+def resummarize(out: str | Path) -> dict[str, Any]:
+    """Rebuild a run folder's summary files and figures from its run files alone (the
+    experiment and config come from its manifest); returns the summary."""
+    from evaluation.experiments.suite import make_experiment
+
+    folder = Path(out)
+    manifest = folder / "manifest.json"
+    if not manifest.is_file():
+        raise RunFolderError(f"{folder} holds no evaluation manifest")
+    try:
+        m = json.loads(manifest.read_text())
+        exp = make_experiment(str(m["experiment"]), **dict(m["config"]))
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise RunFolderError(f"{manifest} is unreadable ({exc})") from exc
+    rf = RunFolder(folder, exp.name, exp.config, resume=True)
+    runs = rf.finished()
+    summary = exp.summarize(runs)
+    write_summary(exp, folder, runs, summary)
+    return summary

@@ -116,7 +116,9 @@ def summarize(
             mean, ci, n = mean_ci(vals)
             t[col], t[f"{col}_ci"], t[f"{col}_n"] = mean, ci, n
         table.append(t)
-    return {"tables": {name: table}, "markdown": markdown(name, table)}
+    md = markdown(name, table)
+    compact = compact_markdown(name, table)
+    return {"tables": {name: table}, "markdown": md + ("\n\n" + compact if compact else "")}
 
 
 def _cell(t: Mapping[str, Any], m: str) -> str:
@@ -162,6 +164,113 @@ def markdown(name: str, table: Sequence[Mapping[str, Any]]) -> str:
     for t in table:
         cells = [str(t["setting"]), str(t["row"]), str(t["fusion"]), str(t["runs"])]
         cells += [_cell(t, m) for m, _ in cols]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _get(table: Sequence[Mapping[str, Any]], **match: Any) -> Mapping[str, Any]:
+    for t in table:
+        if all(t.get(k) == v for k, v in match.items()):
+            return t
+    return {}
+
+
+def compact_markdown(name: str, table: Sequence[Mapping[str, Any]]) -> str:
+    """A one-line-per-(row, fusion) view: ``table5`` clean / paired / free side by side;
+    ``fusion`` both settings side by side; ``noise`` one line per (component, multiplier,
+    controller) with the maskAcc ratio per localisation × drive."""
+    if name == "table5":
+        head = [
+            "row",
+            "fusion",
+            "clean maskAcc",
+            "clean ovrAcc",
+            "clean mIoU",
+            "paired maskAcc",
+            "paired ovrAcc",
+            "free maskAcc",
+            "free ovrAcc",
+            "Δ maskAcc paired − clean",
+            "Δ maskAcc free − clean",
+        ]
+        keys = list(dict.fromkeys((t["row"], t["fusion"]) for t in table))
+        lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+        for row, f in keys:
+            c, pr, fr = (
+                _get(table, setting=s, row=row, fusion=f)
+                for s in ("clean", "noisy_paired", "noisy_free")
+            )
+            cells = [
+                row,
+                f,
+                _cell(c, "maskAcc"),
+                _cell(c, "ovrAcc"),
+                _cell(c, "IoU"),
+                _cell(pr, "maskAcc"),
+                _cell(pr, "ovrAcc"),
+                _cell(fr, "maskAcc"),
+                _cell(fr, "ovrAcc"),
+                _cell(pr, "d_maskAcc_vs_clean"),
+                _cell(fr, "d_maskAcc_vs_clean"),
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+    if name == "fusion":
+        head = [
+            "row",
+            "fusion",
+            "maskAcc",
+            "ECE",
+            "NLL",
+            "Δ vs moving_average",
+            "flipping: maskAcc",
+            "flipping: ECE",
+            "flipping: NLL",
+            "flipping: Δ vs moving_average",
+        ]
+        keys = list(dict.fromkeys((t["row"], t["fusion"]) for t in table))
+        lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+        for row, f in keys:
+            a = _get(table, setting="classifier", row=row, fusion=f)
+            b = _get(table, setting="flipping", row=row, fusion=f)
+            cells = [row, f]
+            for t in (a, b):
+                cells += [
+                    _cell(t, "maskAcc"),
+                    _cell(t, "ECE"),
+                    _cell(t, "NLL"),
+                    _cell(t, "d_maskAcc_vs_moving_average"),
+                ]
+            lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+    noisy = [t for t in table if t["setting"] != "clean"]
+    if not noisy:
+        return ""
+    row, f = noisy[0]["row"], noisy[0]["fusion"]
+    cols = list(dict.fromkeys((t["localization"], t["drive"]) for t in noisy))
+    head = ["component", "×", "controller", *[f"{loc} {d}" for loc, d in cols]]
+    lines = [
+        f"maskAcc noisy/clean ({row}, {f}; mean ± 95 % interval over runs):",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + " --- |" * len(head),
+    ]
+    for comp, m, ctrl in dict.fromkeys(
+        (t["component"], t["multiplier"], t["controller"]) for t in noisy
+    ):
+        cells = [comp, f"{m:g}", ctrl]
+        for loc, d in cols:
+            t = _get(
+                table,
+                component=comp,
+                multiplier=m,
+                controller=ctrl,
+                localization=loc,
+                drive=d,
+                row=row,
+                fusion=f,
+            )
+            cells.append(_cell(t, "ratio_maskAcc"))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
