@@ -1,6 +1,6 @@
 """Map-layer memory and re-fusion time: the tiled map against the dense one, in one run.
 
-* **Exploration**: an online episode (simulator, frontier explorer, projection ego maps, the
+* **Exploration**: an online episode (simulator, frontier explorer, ``--ego`` ego maps, the
   shipped classifier, ground-truth poses, Dirichlet fusion, keyframes kept) of ``--steps``
   steps in the largest of the first ``--houses`` generated houses. Reported: the map state
   (allocated tiles) and the keyframe store, beside what the dense map the episode runner
@@ -8,6 +8,9 @@
 * **Long drive**: a synthetic 1 km drive (0.25 m steps, gentle random turns, 90° cone ego
   maps, moving average): map state every 100 m, MiB per 100 m, beside the dense state of
   the path's bounding box.
+* **Tile size**: for both runs, the tiles and MiB that other tile sides would hold (from the
+  cells written: a tile is allocated exactly when one of its cells gets evidence, so the
+  count for any side follows from them); the map uses :data:`semreg.maps.TILE_SIZE`.
 * **Re-fusion**: ``--keyframes`` keyframes along a walk on a 24 m x 14 m floor, then a
   correction:
   every pose moved (a rotation about the start, the worst case) and only the last fifth
@@ -33,6 +36,26 @@ from semreg.maps import GlobalRegionMap
 
 MIB = 2.0**20
 C, L = 14, 101
+#: Tile sides compared (146 = ``max_window_side(101)``, the smallest with <= 4 tiles a step).
+TILE_SIDES = (64, 128, 146, 160, 192, 256)
+
+
+def tiles_by_side(gmap: GlobalRegionMap, weight: str) -> dict[str, dict[str, float]]:
+    """Tiles and MiB of state a map with tiles of each of :data:`TILE_SIDES` would hold after
+    the same run: the tiles holding a cell with ``weight`` (a state pool name) > 0."""
+    store = gmap._tiles
+    t = store.tile_size
+    cells = []
+    for (i, j), slot in store.slots.items():
+        r, c = np.nonzero(store.pools[weight][slot] > 0)
+        cells.append(np.stack([r + i * t, c + j * t], axis=1))
+    written = np.concatenate(cells) if cells else np.zeros((0, 2), np.int64)
+    per_cell = store.tile_nbytes / t**2
+    out = {}
+    for side in TILE_SIDES:
+        n = len(np.unique(written // side, axis=0))
+        out[str(side)] = {"tiles": float(n), "mib": n * side * side * per_cell / MIB}
+    return out
 
 
 def cone_ego(rng: np.random.Generator, one_distribution: bool) -> NDArray[np.float32]:
@@ -56,7 +79,7 @@ def cone_ego(rng: np.random.Generator, one_distribution: bool) -> NDArray[np.flo
     return ego
 
 
-def exploration(steps: int, houses: int, image_size: int) -> dict[str, Any]:
+def exploration(steps: int, houses: int, image_size: int, ego: str | None) -> dict[str, Any]:
     from evaluation.episodes import map_section_for, run_episode
     from semreg.online import OnlineConfig
     from semreg.sim.house import HouseConfig, generate_house
@@ -65,6 +88,8 @@ def exploration(steps: int, houses: int, image_size: int) -> dict[str, Any]:
     seed = max(sizes, key=lambda s: sizes[s].rows * sizes[s].cols)
     frame = sizes[seed]
     online = OnlineConfig.build(map={"fusion": "dirichlet", "keep_keyframes": True})
+    if ego is not None:
+        online = online.updated(ego={"kind": ego})
     res = run_episode(
         seed, steps=steps, localization="ground_truth", image_size=image_size, online=online
     )
@@ -75,6 +100,7 @@ def exploration(steps: int, houses: int, image_size: int) -> dict[str, Any]:
     dense_keyframes = len(gmap.keyframes) * (C + 2) * L * L * 2
     return {
         "house_seed": seed,
+        "ego": online.ego.kind.value,
         "house_m": [frame.cols * 0.05, frame.rows * 0.05],
         "steps": res.steps_run,
         "tiles": gmap.num_tiles,
@@ -84,6 +110,8 @@ def exploration(steps: int, houses: int, image_size: int) -> dict[str, Any]:
         "dense_size": old,
         "dense_map_mib": dense_state / MIB,
         "dense_keyframes_mib": dense_keyframes / MIB,
+        "tile_size": gmap.tile_size,
+        "by_tile_side": tiles_by_side(gmap, "fusion/evidence"),
     }
 
 
@@ -111,7 +139,15 @@ def long_drive(km: float, seed: int) -> dict[str, Any]:
                 }
             )
     per_100m = np.diff([0.0] + [m["map_mib"] for m in marks])
-    return {"marks": marks, "mib_per_100m": float(np.mean(per_100m)), "tiles": gmap.num_tiles}
+    by_side = tiles_by_side(gmap, "fusion/weight")
+    for v in by_side.values():
+        v["mib_per_100m"] = v["mib"] / (steps * 0.25 / 100.0)
+    return {
+        "marks": marks,
+        "mib_per_100m": float(np.mean(per_100m)),
+        "tiles": gmap.num_tiles,
+        "by_tile_side": by_side,
+    }
 
 
 def refusion(n: int, seed: int) -> dict[str, float]:
@@ -158,19 +194,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--km", type=float, default=1.0, help="length of the drive")
     parser.add_argument("--keyframes", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ego", default=None, help="ego mapper kind (default: the online one)")
     parser.add_argument("--json", default=None, help="also write the results to this file")
     args = parser.parse_args(argv)
     if args.quick:
         args.steps, args.houses, args.km, args.keyframes = 10, 1, 0.1, 30
-    from semreg.maps.fused import warm_up
+    from semreg.maps.warmup import warm_up
 
     warm_up()
-    ex = exploration(args.steps, args.houses, 128)
+    ex = exploration(args.steps, args.houses, 128, args.ego)
     drive = long_drive(args.km, args.seed)
     ref = refusion(args.keyframes, args.seed)
     print(
         f"exploration: house {ex['house_seed']} ({ex['house_m'][0]:.1f} x {ex['house_m'][1]:.1f}"
-        f" m), {ex['steps']} steps, Dirichlet, keyframes kept"
+        f" m), {ex['steps']} steps, {ex['ego']} ego maps, Dirichlet, keyframes kept"
     )
     print(f"{'':<24}{'tiled':>10}{'dense':>10}{'ratio':>8}")
     for name, a, b in (
@@ -178,12 +215,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         ("keyframe store MiB", ex["keyframes_mib"], ex["dense_keyframes_mib"]),
     ):
         print(f"{name:<24}{a:>10.2f}{b:>10.1f}{b / a:>8.1f}")
-    print(f"  ({ex['tiles']} tiles of 64 x 64; dense: G = {ex['dense_size']}, house + 6 m)")
+    t = ex["tile_size"]
+    print(f"  ({ex['tiles']} tiles of {t} x {t}; dense: G = {ex['dense_size']}, house + 6 m)")
     print(f"long drive: {args.km:g} km, moving average; {drive['tiles']} tiles")
     print(f"{'path m':>8}{'tiled MiB':>11}{'dense box MiB':>15}")
     for m in drive["marks"]:
         print(f"{m['path_m']:>8.0f}{m['map_mib']:>11.1f}{m['dense_box_mib']:>15.0f}")
     print(f"MiB per 100 m: {drive['mib_per_100m']:.2f}")
+    print(f"tile side: {'side':>6}{'house tiles':>13}{'house MiB':>11}{'drive MiB/100 m':>17}")
+    for side in TILE_SIDES:
+        h, d = ex["by_tile_side"][str(side)], drive["by_tile_side"][str(side)]
+        print(f"{'':<11}{side:>6}{h['tiles']:>13.0f}{h['mib']:>11.2f}{d['mib_per_100m']:>17.2f}")
     print(
         f"re-fusion of {int(ref['keyframes'])} keyframes ({int(ref['tiles'])} tiles), CPU s, one "
         f"core: every pose moved {ref['all_moved_s']:.3f}, last fifth moved "

@@ -66,6 +66,8 @@ def prepare_padded(
     one = np.float32(1.0)
     suspect = False
     # Row by row: the reads run along ego rows, the strided writes stay in one output row.
+    # The screens are branch-free ORs of comparisons (no short-circuit): the compiler then
+    # vectorises them, which halves this pass (docs/results/maps.md, "Tile side").
     for a in range(size):
         for b in range(size):
             scale[a, b] = ego[2, a, b]
@@ -75,13 +77,11 @@ def prepare_padded(
         for ch in range(k):
             for b in range(size):
                 v = ego[ch, a, b]
-                if not (v >= zero and v <= one):  # also NaN and inf
-                    suspect = True
+                suspect |= (v < zero) | (v > one) | (v != v)  # out of [0, 1], inf or NaN
         for b in range(size):
             total = scale[a, b]
             e = ego[1, a, b]
-            if e > zero and not abs(np.float32(total - one)) <= tol:
-                suspect = True
+            suspect |= (e > zero) & (not abs(np.float32(total - one)) <= tol)
             scale[a, b] = np.float32(e / total) if total > zero else zero
             out[a + 1, b + 1, 0] = np.float32(ego[0, a, b] * e)
             out[a + 1, b + 1, 1] = e
@@ -158,7 +158,7 @@ def fused_step(  # pragma: no cover (compiled)
     flags: np.ndarray,
     tr0: int,
     tc0: int,
-    shift: int,
+    tile: int,
     occ_mode: int,
     occ_state: np.ndarray,
     explored: np.ndarray,
@@ -180,7 +180,7 @@ def fused_step(  # pragma: no cover (compiled)
     ``x`` is the padded product grid of :func:`prepare_padded`; ``kcos = k cos θ``,
     ``ksin = k sin θ`` (``k`` = global / ego resolution, snapped cos/sin), ``cpx``/``rpy`` the
     pose's fractional lattice column/row. The state is pooled per tile of ``T x T`` cells
-    (``T = 2 ** shift``): ``lut (n_i, n_j)`` is the pool slot of each tile over the window,
+    (``T = tile``): ``lut (n_i, n_j)`` is the pool slot of each tile over the window,
     the first one starting at lattice cell ``(tr0, tc0)``; a slot < 0 is skipped (its cells
     are left unchanged), and for a slot :data:`MISSING` (an unallocated tile) the kernel sets
     ``flags[i, j] = 1`` (uint8) when some cell of it would get a visibility weight > 0, so the
@@ -208,7 +208,6 @@ def fused_step(  # pragma: no cover (compiled)
     tiny = np.float32(np.finfo(np.float32).tiny)
     y = np.empty(kch, dtype=np.float32)
     ll = np.empty(max(ncls, 1), dtype=np.float32)
-    tile = 1 << shift
     # Tile by tile (each cell is updated once per step, so the order does not matter): the
     # per-tile views are made once per tile, not once per row.
     for ti in range(lut.shape[0]):

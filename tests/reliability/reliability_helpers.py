@@ -51,8 +51,8 @@ def build_localizer(mode: str, backend: str = "planar") -> Localizer:
     """A :class:`Localizer` for the 48² box stream in ``mode``, with the online default
     odometry (``"planar"``: point-to-line scans, a KISS-ICP seed, the odometer calibration)
     or KISS-ICP alone (``"kiss"``)."""
-    # no options: the online default; empty options: the library default, KISS-ICP
-    options: dict[str, Any] = {"options": {}} if backend == "kiss" else {}
+    # no options: the online default; KISS-ICP alone named as the backend
+    options: dict[str, Any] = {"options": {"icp": {"backend": "kiss"}}} if backend == "kiss" else {}
     cfg = OnlineConfig.build(
         camera={"width": 48, "height": 48}, localization={"mode": "pose_graph", **options}
     )
