@@ -52,7 +52,13 @@ from localization.geometry import (
 from localization.graph import GncReport, LoopClosureDecision, PoseCorrection, PoseGraph
 from localization.loop_closure import KeyframeStore, find_candidates
 from localization.odometry import SOURCE_PRIOR, HealthReport, OdometryStep
-from localization.transaction import LocalizerCheckpoint, checkpoint_of, rollback_to, transactional
+from localization.transaction import (
+    LocalizerCheckpoint,
+    checkpoint_of,
+    rollback_to,
+    transactional,
+    transactional_after,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -159,7 +165,7 @@ class Localizer:
         return self._estimator.trajectory(self)
 
     # ------------------------------------------------------------------------------- step
-    @transactional
+    @transactional_after(lambda self, depth, odometry: self._check_motion(odometry))
     def step(self, depth: ArrayLike | None, odometry: ArrayLike) -> StepResult:
         """Process one observation.
 

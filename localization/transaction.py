@@ -30,6 +30,7 @@ __all__ = [
     "checkpoint_of",
     "rollback_to",
     "transactional",
+    "transactional_after",
 ]
 
 _T = TypeVar("_T")
@@ -108,8 +109,29 @@ def transactional(method: Callable[..., _T]) -> Callable[..., _T]:
     callers catch one type; anything else (an interrupt) is re-raised after the rollback.
     Wrapping the whole method keeps each method's body as the modes define it."""
 
+    return _transaction(method, None)
+
+
+def transactional_after(
+    precheck: Callable[..., object],
+) -> Callable[[Callable[..., _T]], Callable[..., _T]]:
+    """:func:`transactional`, with ``precheck(self, *args, **kwargs)`` run before the
+    checkpoint is taken: input checks that change nothing and cost constant time (the
+    odometry's plausibility bound) then refuse a glitch without paying for a checkpoint."""
+
+    def wrap(method: Callable[..., _T]) -> Callable[..., _T]:
+        return _transaction(method, precheck)
+
+    return wrap
+
+
+def _transaction(
+    method: Callable[..., _T], precheck: Callable[..., object] | None
+) -> Callable[..., _T]:
     @functools.wraps(method)
     def run(self: Localizer, *args: Any, **kwargs: Any) -> _T:
+        if precheck is not None:
+            precheck(self, *args, **kwargs)
         saved = checkpoint_of(self)
         try:
             result = method(self, *args, **kwargs)

@@ -236,3 +236,30 @@ def test_online_step_failing_after_the_localiser_rolls_it_back(
         np.testing.assert_array_equal(good.step(obs).pose, hurt.step(obs).pose)
     for name, arr in good.global_map.state_arrays().items():
         np.testing.assert_array_equal(arr, hurt.global_map.state_arrays()[name])
+
+
+def test_an_implausible_step_is_refused_before_any_checkpoint(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The plausibility bound runs ahead of the transaction: a glitch costs no checkpoint,
+    # so its refusal does not grow with the graph.
+    import localization.transaction as tx
+    from localization.errors import PoseError
+
+    loc = build_localizer("pose_graph", "kiss")
+    for k in range(WARM):
+        _step(loc, k)
+    before = localizer_hash(loc)
+    taken = [0]
+    real = tx.checkpoint_of
+
+    def counting(obj: Any) -> Any:
+        taken[0] += 1
+        return real(obj)
+
+    monkeypatch.setattr(tx, "checkpoint_of", counting)
+    with pytest.raises(PoseError, match="plausible"):
+        loc.step(STREAM[WARM]["depth"], np.array([15.0, 0.0, 0.0]))
+    assert taken[0] == 0 and localizer_hash(loc) == before
+    _step(loc, WARM)
+    assert taken[0] == 1
