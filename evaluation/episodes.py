@@ -344,6 +344,7 @@ def run_spec(
         mapper=mapper,
         region_map=rmap,
         house=house,
+        extra={"explorer": explorer.stats.as_dict()},
     )
 
 

@@ -11,6 +11,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -34,7 +35,7 @@ from semreg.sim.actions import TURN_STEP_RAD, Action
 log = logging.getLogger(__name__)
 
 #: Behaviour version of the explorer; datasets record it (their items depend on the route).
-EXPLORER_VERSION = "1"
+EXPLORER_VERSION = "2"
 
 
 class MapSection(BaseModel):
@@ -48,6 +49,11 @@ class MapSection(BaseModel):
         default=5.0, gt=0, le=10.0, description="metres used of each depth ray"
     )
     depth_stride: int = Field(default=4, ge=1, description="pixel subsampling of the depth image")
+    reject_isolated: bool = Field(
+        default=True,
+        description="drop obstacle samples no neighbouring sample supports (jittered blocks "
+        "of Redwood-style depth; occupancy.isolated_obstacles)",
+    )
 
 
 class PlannerSection(BaseModel):
@@ -85,6 +91,17 @@ class LocalSection(BaseModel):
         default=0.25, gt=0, description="metres; local goal distance on the path"
     )
     reach_radius: float = Field(default=0.15, gt=0, description="metres; the local goal is reached")
+    closed_loop: bool = Field(
+        default=True,
+        description="re-sample the local goal from the pose estimate at every step and re-plan "
+        "when the estimate leaves the path by more than max_deviation",
+    )
+    max_deviation: float = Field(
+        default=0.3, gt=0, description="metres off the path that trigger a re-plan (closed loop)"
+    )
+    escape_forwards: int = Field(
+        default=2, ge=0, description="forward steps of the stuck escape after its turn"
+    )
     turn_tolerance_deg: float = Field(default=7.5, gt=0, le=90)
     backoff_turns: tuple[int, int] = (3, 9)
     stuck_forward_steps: int = Field(
@@ -117,6 +134,36 @@ def load_explorer_config(obj: ExplorerConfig | Mapping[str, Any] | None) -> Expl
         return ExplorerConfig.model_validate(dict(obj))
     except (ValidationError, TypeError, ValueError) as exc:
         raise ConfigError(f"bad explorer config: {exc}") from None
+
+
+@dataclass
+class ExplorerStats:
+    """Event counts of one episode (diagnostics: where steps go and why plans change).
+
+    ``forward`` / ``turns``: actions returned; ``collisions``: bumps reported after a forward;
+    ``stuck``: stuck detections; ``plans``: Dijkstra runs; ``goals``: global goals selected;
+    ``local_goals``: local goals set; ``local_reached``: local goals reached;
+    ``replans_blocked``: re-plans because the path ahead turned occupied;
+    ``replans_collision``: re-plans forced by a bump or stuck;
+    ``replans_deviation``: re-plans because the pose estimate left the path (closed loop);
+    ``look_arounds``: full turns on the spot when no frontier was reachable.
+    """
+
+    forward: int = 0
+    turns: int = 0
+    collisions: int = 0
+    stuck: int = 0
+    plans: int = 0
+    local_goals: int = 0
+    goals: int = 0
+    local_reached: int = 0
+    replans_blocked: int = 0
+    replans_collision: int = 0
+    replans_deviation: int = 0
+    look_arounds: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
 
 
 class Explorer:
@@ -191,6 +238,7 @@ class Explorer:
         self.n_plans = 0
         self.n_goals = 0
         self.n_collisions = 0
+        self.stats = ExplorerStats()
         self._since_goal = 0
         self._last_action: Action | None = None
         self._last_pose: NDArray[np.float64] | None = None
@@ -249,7 +297,14 @@ class Explorer:
         om = self.occupancy_map
 
         # 1. mapping
-        om.integrate_depth(depth, self.intrinsics, pose, self.camera_height, cfg.map.depth_stride)
+        om.integrate_depth(
+            depth,
+            self.intrinsics,
+            pose,
+            self.camera_height,
+            cfg.map.depth_stride,
+            cfg.map.reject_isolated,
+        )
         om.mark_free_disk(pose[:2], 0.5 * cfg.planner.agent_radius)
         force_replan = False
         # 2. collision / stuck handling
@@ -258,31 +313,66 @@ class Explorer:
             self._forward_history.append(moved)
             if collided:
                 self.n_collisions += 1
+                self.stats.collisions += 1
                 ahead = pose[:2] + (cfg.planner.agent_radius + 0.05) * np.array(
                     [math.cos(pose[2]), math.sin(pose[2])]
                 )
                 om.mark_occupied_disk(ahead, 0.05)
-                self.local_policy.start_backoff()
+                # Never repeat the blocked motion: the same forward from here is refused, and
+                # the re-plan (which now sees the bump mark) leads around it.
+                self.local_policy.block_forward(pose)
                 force_replan = True
             if len(self._forward_history) == self._forward_history.maxlen and all(
                 m < cfg.local.stuck_min_progress for m in self._forward_history
             ):
                 log.debug("stuck at %s; excluding goal %s", pose, self.goal)
+                self.stats.stuck += 1
                 self._exclude_goal()
                 self._forward_history.clear()
-                self.local_policy.start_backoff()
+                self._escape(pose)
                 force_replan = True
         # 3. global goal / plan / local goal
         self._since_goal += 1
         if not self.local_policy.recovering:
             self._update_plan(pose, force_replan)
+        if force_replan:
+            self.stats.replans_collision += 1
         action = self.local_policy.act(pose, self.local_goal)
+        if action is Action.FORWARD:
+            self.stats.forward += 1
+        else:
+            self.stats.turns += 1
         self._last_action = action
         self._last_pose = pose.copy()
         self.steps += 1
         return action
 
     # ----------------------------------------------------------------------------- stages
+    def _escape(self, pose: NDArray[np.float64]) -> None:
+        """Stuck escape: turn to the most open bearing (longest obstacle-free ray, 1.5 m at
+        most, none within 30° of the heading that got stuck) and step forward."""
+        om = self.occupancy_map
+        occ = om.occupied
+        res = om.frame.resolution
+        t = np.arange(1, math.ceil(1.5 / res) + 1) * res  # (S,) metres along each ray
+        turns = np.arange(-18, 18)  # 10° turns; negative = right
+        bearing = pose[2] + turns * TURN_STEP_RAD
+        xy = (
+            pose[None, None, :2]
+            + t[None, :, None] * np.stack([np.cos(bearing), np.sin(bearing)], axis=-1)[:, None, :]
+        )
+        rc = om.frame.world_to_cell(xy.reshape(-1, 2))
+        inside = om.frame.contains(rc)
+        hit = np.ones(len(rc), dtype=bool)
+        hit[inside] = occ[rc[inside, 0], rc[inside, 1]]
+        hit = hit.reshape(len(turns), len(t))
+        free_len = np.where(hit.any(axis=1), np.argmax(hit, axis=1), len(t)).astype(float)
+        free_len[np.abs(turns) < 3] = -1.0  # not back into what got stuck
+        free_len += 1e-3 * self.rng.random(len(turns))  # ties broken at random
+        k = int(turns[int(np.argmax(free_len))])
+        side = Action.LEFT if k > 0 else Action.RIGHT
+        self.local_policy.start_escape(abs(k), side, self.config.local.escape_forwards)
+
     def _exclude_goal(self) -> None:
         if self.goal is None:
             return
@@ -321,6 +411,7 @@ class Explorer:
             r0, r1 = min(r0, include[0]), max(r1, include[0] + 1)
             c0, c1 = min(c0, include[1]), max(c1, include[1] + 1)
         self.n_plans += 1
+        self.stats.plans += 1
         return self.planner.plan(om.occupied, om.unknown, start, bbox=(r0, r1, c0, c1))
 
     def _set_path(self, field: PlanField, goal: Cell) -> bool:
@@ -331,12 +422,14 @@ class Explorer:
         self.path = self.occupancy_map.frame.cell_to_world(cells)
         return True
 
-    def _path_blocked(self) -> bool:
-        """True if the local goal, or the next stretch of the path, is now occupied."""
+    def _path_blocked(self, pose: NDArray[np.float64]) -> bool:
+        """True if the local goal, or the next stretch of the path (2 m from the path point
+        nearest the agent), is now occupied."""
         if self.path is None or self.local_goal is None:
             return True
         om = self.occupancy_map
-        pts = self.path[: min(len(self.path), 40)]
+        i0 = int(np.argmin(np.hypot(*(self.path - pose[:2]).T)))
+        pts = self.path[i0 : i0 + 40]
         rc = om.frame.world_to_cell(pts)
         rc = rc[om.frame.contains(rc)]
         k = math.ceil(self.config.planner.agent_radius / om.frame.resolution)
@@ -358,9 +451,21 @@ class Explorer:
         if not replan:
             assert self.local_goal is not None
             reached = float(np.hypot(*(self.local_goal - pose[:2]))) <= cfg.local.reach_radius
-            if self._path_blocked():
+            if self._path_blocked(pose):
+                self.stats.replans_blocked += 1
                 replan = True
+            elif cfg.local.closed_loop:
+                assert self.path is not None
+                deviation = float(np.min(np.hypot(*(self.path - pose[:2]).T)))
+                if deviation > cfg.local.max_deviation:
+                    self.stats.replans_deviation += 1
+                    replan = True
+                else:
+                    self.stats.local_reached += int(reached)
+                    self._resample_local_goal(pose)
+                    return
             elif reached:
+                self.stats.local_reached += 1
                 self._resample_local_goal(pose)
                 return
             else:
@@ -386,11 +491,13 @@ class Explorer:
                     else:
                         # Nothing reachable to explore yet: look around once before giving up.
                         self._looked_around = True
+                        self.stats.look_arounds += 1
                         self.local_policy.start_look_around(round(2 * math.pi / TURN_STEP_RAD))
                     return
                 self._looked_around = False
                 self.goal = (int(goal[0]), int(goal[1]))
                 self.n_goals += 1
+                self.stats.goals += 1
                 self._since_goal = 0
             assert self.goal is not None
             if not field.contains(self.goal):
@@ -404,4 +511,5 @@ class Explorer:
 
     def _resample_local_goal(self, pose: NDArray[np.float64]) -> None:
         assert self.path is not None
+        self.stats.local_goals += 1
         _, self.local_goal = sample_local_goal(self.path, pose[:2], self.config.local.lookahead)

@@ -31,6 +31,9 @@ class GridWorld:
         camera_height: metres.
         wall_height: metres.
         agent_radius: metres.
+        actuation: a simulator noise preset name (e.g. ``"actuation_only"``) whose actuation
+            model moves the agent (the executed motion then differs from the command, turns
+            included); None = exact commanded motion.
     """
 
     def __init__(
@@ -43,6 +46,7 @@ class GridWorld:
         agent_radius: float = 0.18,
         region_grid: NDArray[np.integer] | None = None,
         seed: int = 0,
+        actuation: str | None = None,
     ) -> None:
         occ = np.asarray(occupancy, dtype=bool)
         if occ.shape != frame.shape:
@@ -65,6 +69,12 @@ class GridWorld:
         #: (H, W) int16 region label id per cell (-1 none).
         self.region_grid: NDArray[np.int16] = region
         self.rng = np.random.default_rng(seed)
+        self._actuation_rng = np.random.default_rng([seed, 1])
+        self.noise = None
+        if actuation is not None:
+            from semreg.sim.noise import resolve_noise
+
+            self.noise = resolve_noise(actuation)
         self.pose = np.zeros(3)
         self.steps = 0
         k = self.intrinsics
@@ -102,7 +112,22 @@ class GridWorld:
         """Apply ``action`` and return the observation."""
         a = Action.resolve(action)
         collided = False
-        if a is Action.FORWARD:
+        if self.noise is not None:
+            # Noisy actuation: translation (also during turns) in 5 sub-steps, stopped at the
+            # first non-navigable one; the heading change is applied in full (as the simulator).
+            full = self.noise.intended_motion(a, self._actuation_rng)
+            start = self.pose.copy()
+            xy = start[:2].copy()
+            c, s = np.cos(start[2]), np.sin(start[2])
+            dxy = np.array([c * full[0] - s * full[1], s * full[0] + c * full[1]])
+            for k in range(1, 6):
+                nxt = start[:2] + dxy * k / 5
+                if not self.is_navigable(nxt):
+                    collided = True
+                    break
+                xy = nxt
+            self.pose = np.array([xy[0], xy[1], float(wrap_angle(start[2] + full[2]))])
+        elif a is Action.FORWARD:
             n = 5
             delta = a.commanded_delta() / n
             for _ in range(n):
@@ -172,10 +197,13 @@ def two_room_world(
     door: float = 1.0,
     resolution: float = 0.05,
     intrinsics: Intrinsics | None = None,
+    actuation: str | None = None,
+    seed: int = 0,
 ) -> GridWorld:
     """Two square rooms of side ``room`` metres side by side (x), joined by a ``door`` metres
     wide opening in the shared wall; outer walls one cell thick. World origin at the centre of
-    the shared wall. Room A spans x < 0, room B x > 0."""
+    the shared wall. Room A spans x < 0, room B x > 0. ``actuation`` / ``seed``: see
+    :class:`GridWorld`."""
     n = round(room / resolution)
     rows, cols = n + 3, 2 * n + 3
     frame = GridFrame(rows, cols, resolution, -(n + 1) * resolution, (rows // 2) * resolution)
@@ -190,7 +218,9 @@ def two_room_world(
     region[:, :mid] = 1  # bedroom
     region[:, mid + 1 :] = 7  # kitchen
     region[occ] = -1
-    return GridWorld(occ, frame, intrinsics=intrinsics, region_grid=region)
+    return GridWorld(
+        occ, frame, intrinsics=intrinsics, region_grid=region, seed=seed, actuation=actuation
+    )
 
 
 def rooms_grid_world(
@@ -201,9 +231,11 @@ def rooms_grid_world(
     door: float = 0.9,
     resolution: float = 0.05,
     intrinsics: Intrinsics | None = None,
+    actuation: str | None = None,
 ) -> GridWorld:
     """An ``nx`` x ``ny`` lattice of square rooms; a random spanning tree of doors (seeded)
-    plus one extra door connects them. Used by tests and as a fallback benchmark world."""
+    plus one extra door connects them. Used by tests and as a fallback benchmark world;
+    ``actuation``: see :class:`GridWorld`."""
     rng = np.random.default_rng(seed)
     n = round(room / resolution)
     rows, cols = ny * (n + 1) + 1, nx * (n + 1) + 1
@@ -253,4 +285,6 @@ def rooms_grid_world(
                 (i * nx + j) * 5 + seed
             ) % 14
     region[occ] = -1
-    return GridWorld(occ, frame, intrinsics=intrinsics, region_grid=region, seed=seed)
+    return GridWorld(
+        occ, frame, intrinsics=intrinsics, region_grid=region, seed=seed, actuation=actuation
+    )

@@ -1,10 +1,13 @@
 """Local goal selection on a planned path and the local (reactive) policy.
 
-The local goal is a path point at most ``lookahead`` metres (0.25 m by default, one forward step)
-from the agent; the explorer re-samples it when the global goal changes, when the local goal is
-found occupied, or when it is reached (the seed's three conditions). The local policy turns
-toward the local goal until the heading error is within a tolerance, then moves forward; after
-a collision it performs a back-off turn of a few random steps to one side.
+The local goal is a path point at most ``lookahead`` metres from the agent. The explorer
+re-samples it from the pose estimate at every step (closed loop: a forward step that drifted
+sideways is corrected by the next step's bearing, not by chasing a point the step missed), and
+re-plans when the global goal changes, when the path ahead is found occupied, or when the
+estimate has left the path by more than the motion noise explains. The local policy turns
+toward the local goal until the heading error is within a tolerance, then moves forward. After
+a collision it never repeats the blocked motion: a forward from the same spot in the same
+heading is refused and replaced by a turn (:meth:`LocalPolicy.block_forward`).
 """
 
 from __future__ import annotations
@@ -68,9 +71,37 @@ class LocalPolicy:
         self.backoff_turns = backoff_turns
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self._queue: deque[Action] = deque()
+        # (x, y, θ) of the last blocked forward, and the cone around it that stays refused.
+        self._blocked: NDArray[np.float64] | None = None
+        self.blocked_radius = 0.08
+        self.blocked_cone = math.radians(25.0)
+        self._side: Action = Action.LEFT
 
     def reset(self) -> None:
         self._queue.clear()
+        self._blocked = None
+
+    def block_forward(self, pose: NDArray[np.float64]) -> None:
+        """Refuse forwards from (within ``blocked_radius`` of) ``pose``'s position in headings
+        within ``blocked_cone`` of its heading: the motion that just bumped."""
+        self._blocked = np.asarray(pose, dtype=np.float64).copy()
+
+    def forward_blocked(self, pose: NDArray[np.float64]) -> bool:
+        """True if a forward at ``pose`` would repeat the last blocked motion."""
+        b = self._blocked
+        if b is None:
+            return False
+        if math.hypot(pose[0] - b[0], pose[1] - b[1]) > self.blocked_radius:
+            self._blocked = None  # the agent has moved on: the block no longer applies
+            return False
+        return abs(float(wrap_angle(pose[2] - b[2]))) < self.blocked_cone
+
+    def start_escape(self, turns: int, side: Action, forwards: int) -> None:
+        """Queue an escape: ``turns`` turns to ``side`` then ``forwards`` forward steps (a
+        forward the block refuses is replaced by a further turn to ``side``)."""
+        self._queue.clear()
+        self._side = side
+        self._queue.extend([side] * max(0, turns) + [Action.FORWARD] * max(0, forwards))
 
     @property
     def recovering(self) -> bool:
@@ -94,14 +125,19 @@ class LocalPolicy:
 
         Without a goal the agent turns left on the spot (looks around)."""
         if self._queue:
-            return self._queue.popleft()
+            a = self._queue.popleft()
+            if a is Action.FORWARD and self.forward_blocked(pose):
+                return self._side
+            return a
         if goal_xy is None:
             return Action.LEFT
         err = heading_error(pose, goal_xy)
-        if abs(err) <= self.turn_tolerance:
-            return Action.FORWARD
-        # Turning would overshoot less than staying: turn toward the goal.
-        if abs(err) < 0.5 * TURN_STEP_RAD:
+        forward = abs(err) <= self.turn_tolerance or abs(err) < 0.5 * TURN_STEP_RAD
+        if forward and self.forward_blocked(pose):
+            # The goal lies straight through what was just bumped: turn off its line, to the
+            # goal's side, and let the re-planned path lead around.
+            return Action.LEFT if err >= 0 else Action.RIGHT
+        if forward:
             return Action.FORWARD
         return Action.LEFT if err > 0 else Action.RIGHT
 

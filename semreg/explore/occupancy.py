@@ -19,6 +19,11 @@ from numpy.typing import ArrayLike, NDArray
 from semreg.errors import ExploreError
 from semreg.geometry import MAP_RESOLUTION, MAX_DEPTH, GridFrame, Intrinsics, as_pose
 
+#: Redwood disparity constants (:mod:`semreg.sim.noise_image`): the depth quantisation step at
+#: z metres is z² / (REDWOOD_QUANT_STEPS · REDWOOD_BASELINE).
+REDWOOD_BASELINE = 35.130
+REDWOOD_QUANT_STEPS = 8.0
+
 BoolGrid = NDArray[np.bool_]
 
 
@@ -35,6 +40,43 @@ def check_depth(depth: ArrayLike, intrinsics: Intrinsics) -> NDArray[np.float32]
     if not np.issubdtype(d.dtype, np.floating) or not np.all(np.isfinite(d)):
         raise ExploreError("depth must be finite floating-point metres (0 = no return)")
     return d.astype(np.float32, copy=False)
+
+
+def isolated_obstacles(
+    obstacle: NDArray[np.bool_], hrange: NDArray[np.float64], tolerance: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """Obstacle samples with no 4-neighbour (same column or same row of the sampled image)
+    that is an obstacle at a consistent range.
+
+    Redwood-style depth (:class:`semreg.sim.noise_image.RedwoodDepthNoise`) reads a pixel from
+    the first pixel of its 2 x 2 block after a random jitter of about a pixel. At a depth edge
+    (a door jamb against the room behind) the jitter hands a floor block the jamb's depth, and
+    that ray back-projects to a point above the floor inside the opening: a phantom obstacle
+    that the planner's inflation widens. A real surface in the obstacle band (wall, furniture
+    side, table top) is seen by at least two adjacent samples at nearly the same horizontal
+    range (stacked on a wall, side by side on a table top); a jittered block sampled at a
+    stride of two blocks or more is one sample on its own.
+
+    Args:
+        obstacle: (h, w) bool obstacle samples (rows top to bottom).
+        hrange: (h, w) horizontal range of each sample, metres.
+        tolerance: (h, w) metres two samples' ranges may differ and still be one surface.
+
+    Returns:
+        (h, w) bool: obstacle samples without support.
+    """
+    support = np.zeros_like(obstacle)
+    for axis in (0, 1):
+        a = [slice(None), slice(None)]
+        b = [slice(None), slice(None)]
+        a[axis], b[axis] = slice(1, None), slice(None, -1)
+        ta, tb = tuple(a), tuple(b)
+        close = np.abs(hrange[ta] - hrange[tb]) <= np.minimum(tolerance[ta], tolerance[tb])
+        pair = obstacle[ta] & obstacle[tb] & close
+        support[ta] |= pair
+        support[tb] |= pair
+    result: NDArray[np.bool_] = obstacle & ~support
+    return result
 
 
 class OccupancyMap:
@@ -140,6 +182,7 @@ class OccupancyMap:
         pose: ArrayLike,
         camera_height: float = 1.25,
         stride: int = 4,
+        reject_isolated: bool = False,
     ) -> None:
         """Fuse one depth image taken at ``pose`` (world (x, y, θ)) into the map.
 
@@ -149,6 +192,8 @@ class OccupancyMap:
             pose: (3,) agent pose estimate in the world frame.
             camera_height: metres above the floor.
             stride: pixel subsampling for rows and columns.
+            reject_isolated: drop obstacle samples no neighbouring sample supports
+                (:func:`isolated_obstacles`): jittered blocks of Redwood-style depth.
         """
         d = check_depth(depth, intrinsics)
         p = as_pose(pose)
@@ -163,6 +208,11 @@ class OccupancyMap:
         hrange = sub * np.sqrt(1.0 + left_per_z[None, :] ** 2)  # horizontal range
         lo, hi = self.obstacle_height
         obstacle = valid & (height >= lo) & (height <= hi) & (hrange <= self.max_range)
+        if reject_isolated:
+            # Two readings of one surface differ by up to two disparity quantisation steps
+            # (z² / (8 · 35.13) m each) plus the surface's own slope between samples.
+            tol = 0.1 + 2.0 * sub**2 / (REDWOOD_QUANT_STEPS * REDWOOD_BASELINE)
+            obstacle &= ~isolated_obstacles(obstacle, hrange, tol)
         floor = valid & (height < lo) & (hrange <= self.max_range)
         # Per-column free range: up to the nearest obstacle, else the farthest floor point.
         obs_r = np.where(obstacle, hrange, np.inf).min(axis=0)

@@ -7,6 +7,9 @@ same seed), and writes into ``out_dir``:
 * ``region_<run>.png`` — predicted vs ground-truth region map with a legend;
 * ``uncertainty_<run>.png`` — the fused map's normalised entropy;
 * ``trajectory_<run>.png`` — ground truth, dead reckoning and the mapping (corrected) pose;
+* ``trajectory_<run>_<name>.tum`` — the same trajectories as TUM files (``t x y z qx qy qz
+  qw``, one line per step, t = step index in seconds; evo reads them: ``evo_ape tum
+  trajectory_<run>_ground_truth.tum trajectory_<run>_estimate.tum``);
 * ``<run>.semreg`` — the run file (map, config, trajectories), ``<run>.json`` its result;
 * ``metrics.md`` / ``metrics.json`` — the metrics and per-stage timing tables;
 * ``config.json`` — the episode specs and online configs used;
@@ -114,8 +117,25 @@ def write_episode_outputs(result: Any, out_dir: Path, tag: str) -> list[Path]:
             result.trajectories, out_dir / f"trajectory_{tag}.png", rmap, gt, title
         ),
     ]
+    files.extend(write_trajectories_tum(result.trajectories, out_dir, f"trajectory_{tag}"))
     files.extend(result.save(out_dir, name=tag).values())
     return files
+
+
+def write_trajectories_tum(trajectories: dict[str, Any], out_dir: Path, stem: str) -> list[Path]:
+    """Each (N, 3) world trajectory (``estimate``, ``dead_reckoning``, ``ground_truth``) as
+    ``<stem>_<name>.tum`` in ``out_dir`` (:func:`localization.trajectory.write_tum`,
+    atomic; timestamps = step index, s); returns the paths."""
+    from localization.trajectory import write_tum
+
+    paths = []
+    for name, poses in trajectories.items():
+        if len(poses) == 0:
+            continue
+        path = out_dir / f"{stem}_{name}.tum"
+        write_tum(path, poses)
+        paths.append(path)
+    return paths
 
 
 def run_demo(
@@ -200,6 +220,7 @@ def _run_demo(
             classifier=classifier,
             progress=cb,
             on_step=None if logger is None else logger.log_step,
+            sensor=matching_sensor(noise),
         )
         files.extend(write_episode_outputs(res, d, tag))
         if logger is not None:
@@ -273,6 +294,7 @@ def run_map(
             classifier=classifier,
             progress=progress,
             on_step=None if logger is None else logger.log_step,
+            sensor=matching_sensor(noise),
         )
     if logger is not None:
         logger.close(res.mapper)
@@ -295,6 +317,15 @@ def run_map(
     )
     files.append(d / MANIFEST)
     return DemoResult(rows=rows, table=table, files=files, wall_time_s=wall, results=[res])
+
+
+def matching_sensor(noise: str) -> str | None:
+    """``"auto"`` (the localiser's sensor profile that matches the simulator's ``noise``
+    preset, :data:`localization.presets.SIM_NOISE_SENSOR`: ``actuation_only`` runs with
+    commanded-motion odometry) when the preset has one, else None (the config's own)."""
+    from localization.presets import SIM_NOISE_SENSOR
+
+    return "auto" if noise in SIM_NOISE_SENSOR else None
 
 
 def _check_names(fusion: str, noise: str, localization: str, ego: str) -> None:
