@@ -36,6 +36,7 @@ __all__ = [
     "MEASURE_SETTINGS",
     "diagnose",
     "diagnose_episode",
+    "map_figure",
     "measure",
     "summarize_diagnosis",
     "summarize_measure",
@@ -176,6 +177,90 @@ def summarize_diagnosis(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any
     return out
 
 
+# -------------------------------------------------------------------------------- figure
+def map_figure(
+    path: str | Path,
+    house_seed: int = 1103,
+    noise: str = "seed_noisy",
+    steps: int = 300,
+    image_size: int = 128,
+    seed: int = 0,
+) -> dict[str, int]:
+    """Figure of the explorer's occupancy map under ``noise`` against the ground truth.
+
+    One explorer episode at the true pose (so the maps differ from the truth by depth noise
+    only); along its path two maps are fused from the same noisy frames, with and without the
+    isolated-obstacle filter (neither holds the explorer's bump marks). Panels: ground-truth
+    occupancy, the unfiltered map, the filtered map; occupied cells farther than 0.15 m from
+    any true obstacle are drawn red (phantoms). Writes a PNG at ``path``; returns the phantom
+    cell counts per map.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy import ndimage
+
+    from semreg.explore import Explorer, ExplorerConfig
+    from semreg.explore.occupancy import OccupancyMap
+    from semreg.sim import Env, EnvConfig, generate_house
+
+    house = generate_house(house_seed)
+    env = Env(house, EnvConfig(width=image_size, height=image_size, noise=noise), seed=seed)
+    obs = env.reset()
+    ex = Explorer(ExplorerConfig(max_steps=steps), env.intrinsics, seed=seed)
+    ex.reset(obs["pose"])
+    center = (float(obs["pose"][0]), float(obs["pose"][1]))
+    raw, filtered = OccupancyMap(center=center), OccupancyMap(center=center)
+    for _ in range(steps):
+        raw.integrate_depth(obs["depth"], env.intrinsics, obs["pose"], reject_isolated=False)
+        filtered.integrate_depth(obs["depth"], env.intrinsics, obs["pose"], reject_isolated=True)
+        obs = env.step(ex.act(obs, obs["pose"]))
+    dist = ndimage.distance_transform_edt(~house.occupancy_grid) * house.frame.resolution
+    panels: list[tuple[str, Any]] = [("ground truth", None), ("unfiltered", raw)]
+    panels.append(("filtered", filtered))
+    fig, axes = plt.subplots(1, 3, figsize=(9.6, 3.6), dpi=80)
+    counts: dict[str, int] = {}
+    r0, r1, c0, c1 = ex.occupancy_map.observed_bbox(margin=10)
+    for ax, (title, om) in zip(axes, panels, strict=True):
+        img = np.full((r1 - r0, c1 - c0, 3), 0.6)
+        if om is None:
+            xy = ex.occupancy_map.frame.cell_to_world(
+                np.argwhere(np.ones((r1 - r0, c1 - c0), bool)) + np.array([r0, c0])
+            )
+            rc = house.frame.world_to_cell(xy)
+            ok = house.frame.contains(rc)
+            occ = np.zeros(len(xy), bool)
+            occ[ok] = house.occupancy_grid[rc[ok, 0], rc[ok, 1]]
+            img[:] = 1.0
+            img[occ.reshape(r1 - r0, c1 - c0)] = 0.0
+        else:
+            free = om.free[r0:r1, c0:c1]
+            occ = om.occupied[r0:r1, c0:c1]
+            img[free] = 1.0
+            img[occ] = 0.0
+            offset = np.array([r0, c0])
+            cells = np.argwhere(occ) + offset
+            rc = house.frame.world_to_cell(om.frame.cell_to_world(cells))
+            ok = house.frame.contains(rc)
+            far = np.ones(len(rc), bool)
+            far[ok] = dist[rc[ok, 0], rc[ok, 1]] > 0.15
+            ph = cells[far] - offset
+            img[ph[:, 0], ph[:, 1]] = (0.9, 0.1, 0.1)
+            counts[title] = int(far.sum())
+            title = f"{title}: {int(far.sum())} phantom cells"
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.suptitle(f"house {house_seed}, {noise}, {steps} steps (grey = unknown)", fontsize=10)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return counts
+
+
 # ------------------------------------------------------------------------------- measure
 def measure(
     out_dir: str | Path,
@@ -269,7 +354,7 @@ def _table(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    p.add_argument("what", choices=("diagnose", "measure"))
+    p.add_argument("what", choices=("diagnose", "measure", "figure"))
     p.add_argument("--out", required=True, help="output folder (resumable)")
     p.add_argument("--houses", default="1100-1104", help="first-last house seeds")
     p.add_argument("--steps", type=int, default=500)
@@ -279,9 +364,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--explorer", default="{}", help="diagnose: ExplorerConfig JSON overrides")
     p.add_argument("--ego", default=None, help="measure: ego mapper kind (default: the default)")
     p.add_argument("--summary", default=None, help="write the summary JSON here")
+    p.add_argument(
+        "--part",
+        default="0/1",
+        help="i/n: run every n-th house from the i-th (parallel processes sharing --out)",
+    )
     a = p.parse_args(argv)
     lo, _, hi = a.houses.partition("-")
     houses = list(range(int(lo), int(hi or lo) + 1))
+    i, _, n = a.part.partition("/")
+    houses = houses[int(i) :: int(n or 1)]
+    if a.what == "figure":
+        counts = map_figure(a.out, houses[0], steps=a.steps)
+        print(counts)
+        return 0
     if a.what == "diagnose":
         rows = diagnose(
             a.out,

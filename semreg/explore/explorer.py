@@ -88,7 +88,7 @@ class LocalSection(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     lookahead: float = Field(
-        default=0.25, gt=0, description="metres; local goal distance on the path"
+        default=0.5, gt=0, description="metres; local goal distance on the path"
     )
     reach_radius: float = Field(default=0.15, gt=0, description="metres; the local goal is reached")
     closed_loop: bool = Field(
@@ -102,7 +102,13 @@ class LocalSection(BaseModel):
     escape_forwards: int = Field(
         default=2, ge=0, description="forward steps of the stuck escape after its turn"
     )
-    turn_tolerance_deg: float = Field(default=7.5, gt=0, le=90)
+    turn_tolerance_deg: float = Field(
+        default=12.0,
+        gt=0,
+        le=90,
+        description="heading error (deg) within which the agent steps forward; a noisy 10° "
+        "turn lands within about ±6°, so a tolerance under 10° + 1σ makes it oscillate",
+    )
     backoff_turns: tuple[int, int] = (3, 9)
     stuck_forward_steps: int = Field(
         default=4, ge=1, description="failed forwards in a row = stuck"
@@ -363,9 +369,9 @@ class Explorer:
         )
         rc = om.frame.world_to_cell(xy.reshape(-1, 2))
         inside = om.frame.contains(rc)
-        hit = np.ones(len(rc), dtype=bool)
-        hit[inside] = occ[rc[inside, 0], rc[inside, 1]]
-        hit = hit.reshape(len(turns), len(t))
+        flat = np.ones(len(rc), dtype=bool)  # outside the map counts as blocked
+        flat[inside] = occ[rc[inside, 0], rc[inside, 1]]
+        hit = flat.reshape(len(turns), len(t))
         free_len = np.where(hit.any(axis=1), np.argmax(hit, axis=1), len(t)).astype(float)
         free_len[np.abs(turns) < 3] = -1.0  # not back into what got stuck
         free_len += 1e-3 * self.rng.random(len(turns))  # ties broken at random
@@ -512,4 +518,38 @@ class Explorer:
     def _resample_local_goal(self, pose: NDArray[np.float64]) -> None:
         assert self.path is not None
         self.stats.local_goals += 1
-        _, self.local_goal = sample_local_goal(self.path, pose[:2], self.config.local.lookahead)
+        j, goal = sample_local_goal(self.path, pose[:2], self.config.local.lookahead)
+        if self.config.local.closed_loop:
+            # A lookahead longer than one step cuts corners: pull the local goal back along
+            # the path until the straight line to it keeps the agent radius off obstacles.
+            i0 = int(np.argmin(np.hypot(*(self.path - pose[:2]).T)))
+            while j > i0 + 1 and not self._segment_clear(pose[:2], self.path[j]):
+                j -= 1
+            goal = self.path[j].copy()
+        self.local_goal = goal
+
+    def _segment_clear(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+        """True if no occupied cell lies within the agent radius of the segment a → b (world
+        metres), ignoring its first agent radius (the agent may already stand close to a
+        wall; leaving is always allowed)."""
+        om = self.occupancy_map
+        res = om.frame.resolution
+        radius = self.config.planner.agent_radius
+        length = float(np.hypot(*(b - a)))
+        if length <= radius:
+            return True
+        s = np.arange(radius, length + 1e-9, 0.5 * res) / length
+        pts = a[None, :] + s[:, None] * (b - a)[None, :]
+        rc = om.frame.world_to_cell(pts)
+        k = math.ceil(radius / res)
+        r0, c0 = rc.min(axis=0) - k
+        r1, c1 = rc.max(axis=0) + k + 1
+        r0, c0 = max(0, int(r0)), max(0, int(c0))
+        win = om.occupied[r0 : int(r1), c0 : int(c1)]
+        if not win.any():
+            return True
+        orr, occ_c = np.nonzero(win)
+        d2 = (rc[:, None, 0] - (orr[None, :] + r0)) ** 2 + (
+            rc[:, None, 1] - (occ_c[None, :] + c0)
+        ) ** 2
+        return bool(d2.min() * res * res > radius * radius)
