@@ -11,8 +11,10 @@ explorer's mean time per ``act`` call.
 
 ``--noise actuation_only`` (or ``seed_noisy``) runs both agents with that simulator noise and
 gives the explorer the *reported* pose (odometry integrated from the start) instead of the true
-one; coverage is still scored at the true pose. ``--persistence`` and ``--interval`` override
-the frontier policy's goal-persistence bonus and η (defaults: the explorer's).
+one (``--pose true`` keeps the true pose: only the explorer's handling of the noisy motion and
+depth is then measured); coverage is still scored at the true pose. ``--persistence`` and
+``--interval`` override the frontier policy's goal-persistence bonus and η (defaults: the
+explorer's).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ def run_agent(
     image_size: int,
     noise: str = "none",
     explorer_overrides: dict[str, Any] | None = None,
+    true_pose: bool = False,
 ) -> tuple[dict[int, float], float]:
     """Coverage at each checkpoint and mean act() seconds of one agent in one house.
 
@@ -45,7 +48,7 @@ def run_agent(
     house = generate_house(house_seed)
     env = Env(house, EnvConfig(width=image_size, height=image_size, noise=noise), seed=house_seed)
     obs = env.reset()
-    pose_key = "pose" if noise == "none" else "reported_pose"
+    pose_key = "pose" if noise == "none" or true_pose else "reported_pose"
     agent: Explorer | RandomWalk
     if agent_name == "explorer":
         cfg = ExplorerConfig(max_steps=steps)
@@ -91,6 +94,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[int, float]]:
     p.add_argument("--persistence", type=float, default=None, help="frontier goal persistence")
     p.add_argument("--interval", type=int, default=None, help="η, steps between goal choices")
     p.add_argument("--seed-start", type=int, default=5000, help="first house seed")
+    p.add_argument(
+        "--pose",
+        choices=("reported", "true"),
+        default="reported",
+        help="pose given to the agents under --noise (default: the reported odometry)",
+    )
     p.add_argument("--image-size", type=int, default=128)
     args = p.parse_args(argv)
     default_houses = 3 if args.quick else (20 if args.full else 5)
@@ -109,7 +118,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[int, float]]:
     t0 = time.perf_counter()
     for h in range(args.seed_start, args.seed_start + houses):
         for name in ("explorer", "random"):
-            cov, dt = run_agent(h, name, steps, checkpoints, args.image_size, args.noise, overrides)
+            cov, dt = run_agent(
+                h,
+                name,
+                steps,
+                checkpoints,
+                args.image_size,
+                args.noise,
+                overrides,
+                true_pose=args.pose == "true",
+            )
             for c in checkpoints:
                 res[name][c].append(cov[c])
             if name == "explorer":
@@ -119,6 +137,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[int, float]]:
     print(
         f"coverage of navigable area, {houses} houses (seeds {args.seed_start}.."
         f"{args.seed_start + houses - 1}), {args.image_size}² images, noise {args.noise}"
+        + (f" ({args.pose} pose)" if args.noise != "none" else "")
         + (f", overrides {overrides}" if overrides else "")
     )
     print(f"{'steps':>6} | {'explorer':>9} | {'random':>9} | {'ratio':>6} | {'ours>rand':>9}")

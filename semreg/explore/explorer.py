@@ -545,7 +545,10 @@ class Explorer:
         r0, c0 = rc.min(axis=0) - k
         r1, c1 = rc.max(axis=0) + k + 1
         r0, c0 = max(0, int(r0)), max(0, int(c0))
-        win = om.occupied[r0 : int(r1), c0 : int(c1)]
+        # the occupied test on the window only (om.occupied builds the whole map's mask)
+        win = om.observed[r0 : int(r1), c0 : int(c1)] & (
+            om.log_odds[r0 : int(r1), c0 : int(c1)] > om.occupied_threshold
+        )
         if not win.any():
             return True
         orr, occ_c = np.nonzero(win)
