@@ -14,7 +14,8 @@ finished unit; a re-run skips the units already there):
   for every (house, noise, localisation) cell: coverage, maskAcc, ovrAcc, ATE. The localiser's
   sensor profile follows the noise preset (``sensor="auto"``).
 
-``python -m evaluation.experiments.explore_noise diagnose|measure --help``.
+``python -m evaluation.experiments.explore_noise diagnose|measure|summarize|figure --help``
+(``summarize`` tabulates a measure folder's finished episodes without running the rest).
 """
 
 from __future__ import annotations
@@ -141,6 +142,7 @@ def diagnose(
     pose_source: str = "pose",
     explorer: Mapping[str, Any] | None = None,
     progress: ProgressFn | None = None,
+    checkpoints: Sequence[int] = DIAG_CHECKPOINTS,
 ) -> list[dict[str, Any]]:
     """:func:`diagnose_episode` for every (house, noise); one JSON per episode in ``out_dir``
     (skipped when already there: resumable). Returns all the episodes' dicts."""
@@ -153,11 +155,14 @@ def diagnose(
             if path.is_file():
                 rows.append(json.loads(path.read_text())["result"])
                 continue
-            r = diagnose_episode(h, noise, steps, image_size, seed, pose_source, explorer)
+            r = diagnose_episode(
+                h, noise, steps, image_size, seed, pose_source, explorer, checkpoints
+            )
             atomic_write_json(path, {"format_version": _FORMAT_VERSION, "result": r})
             rows.append(r)
             if progress is not None:
-                progress(f"{h} {noise}: coverage {r['coverage'][str(steps)]:.3f}")
+                final = r["coverage"].get(str(steps), float("nan"))
+                progress(f"{h} {noise}: coverage {final:.3f}")
     return rows
 
 
@@ -322,6 +327,8 @@ def summarize_measure(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]
     for r in rows:
         by_house.setdefault(int(r["house_seed"]), {})[(r["noise"], r["localization"])] = r
     keys = list(dict.fromkeys((r["noise"], r["localization"]) for r in rows))
+    order = {k: i for i, k in enumerate(MEASURE_SETTINGS)}
+    keys.sort(key=lambda k: order.get(k, len(order)))
     complete = sorted(h for h, v in by_house.items() if all(k in v for k in keys))
     out = []
     clean: dict[str, float] = {}
@@ -354,7 +361,7 @@ def _table(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    p.add_argument("what", choices=("diagnose", "measure", "figure"))
+    p.add_argument("what", choices=("diagnose", "measure", "summarize", "figure"))
     p.add_argument("--out", required=True, help="output folder (resumable)")
     p.add_argument("--houses", default="1100-1104", help="first-last house seeds")
     p.add_argument("--steps", type=int, default=500)
@@ -378,7 +385,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         counts = map_figure(a.out, houses[0], steps=a.steps)
         print(counts)
         return 0
-    if a.what == "diagnose":
+    if a.what == "summarize":
+        # the finished episodes of a measure folder, without running the rest
+        rows = [json.loads(f.read_text())["result"] for f in sorted(Path(a.out).glob("*.json"))]
+        summary = summarize_measure(rows)
+    elif a.what == "diagnose":
         rows = diagnose(
             a.out,
             houses,
