@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from evaluation.run_key import RunKey
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError
 
@@ -61,24 +62,6 @@ EXECUTORS: tuple[str, ...] = ("local", "ray")
 class RunFolderError(ConfigError):
     """An output folder that belongs to another experiment or config, or holds runs that
     may not be overwritten."""
-
-
-@dataclass(frozen=True, order=True)
-class RunKey:
-    """One run's coordinates within an experiment (the experiment is the folder's)."""
-
-    setting: str
-    house: int
-    seed: int
-
-    @property
-    def run_id(self) -> str:
-        """File stem: ``<setting>__h<house>__s<seed>`` (setting names are file-safe)."""
-        return f"{self.setting}__h{self.house:07d}__s{self.seed}"
-
-    def as_dict(self) -> dict[str, Any]:
-        """``{house, seed, setting}``."""
-        return {"house": self.house, "seed": self.seed, "setting": self.setting}
 
 
 class Experiment(Protocol):

@@ -15,14 +15,11 @@ import copy
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol, TypeVar, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
 from localization.errors import LocalizationError, StepError
-
-if TYPE_CHECKING:
-    from localization.pipeline import Localizer
 
 __all__ = [
     "LocalizerCheckpoint",
@@ -129,7 +126,7 @@ def _transaction(
     method: Callable[..., _T], precheck: Callable[..., object] | None
 ) -> Callable[..., _T]:
     @functools.wraps(method)
-    def run(self: Localizer, *args: Any, **kwargs: Any) -> _T:
+    def run(self: Any, *args: Any, **kwargs: Any) -> _T:  # a Localizer
         if precheck is not None:
             precheck(self, *args, **kwargs)
         saved = checkpoint_of(self)

@@ -32,7 +32,7 @@ from evaluation.experiments.shared_episode import (
     flipping_perturbation,
     run_shared_episode,
 )
-from evaluation.runner import RunKey
+from evaluation.run_key import RunKey
 from semreg.errors import ConfigError
 
 __all__ = [
@@ -325,7 +325,9 @@ class SuiteExperiment:
         """See :func:`evaluation.experiments.suite_summary.summarize`."""
         from evaluation.experiments.suite_summary import summarize
 
-        return summarize(self.name, self.config, runs)
+        settings = [s for p in self.phases() for s in p]
+        describe = parse_noise_setting if self.name == "noise" else None
+        return summarize(self.name, self.config, runs, settings, describe)
 
     def figures(
         self, folder: Path, runs: Mapping[RunKey, dict[str, Any]], summary: Mapping[str, Any]

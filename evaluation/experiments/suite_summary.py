@@ -15,13 +15,13 @@ Nothing here re-runs anything: the summary of a folder is a function of its run 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from evaluation.runner import RunKey
+from evaluation.run_key import RunKey
 
 __all__ = ["METRICS", "figures", "mean_ci", "records", "summarize"]
 
@@ -57,18 +57,18 @@ def records(runs: Mapping[RunKey, dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _order(name: str, config: Mapping[str, Any]) -> list[str]:
-    from evaluation.experiments.suite import make_experiment
-
-    return [s for p in make_experiment(name, **config).phases() for s in p]
-
-
 def summarize(
-    name: str, config: Mapping[str, Any], runs: Mapping[RunKey, dict[str, Any]]
+    name: str,
+    config: Mapping[str, Any],
+    runs: Mapping[RunKey, dict[str, Any]],
+    settings: Sequence[str] = (),
+    describe: Callable[[str], Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """``{"tables": {name: [row dicts]}, "markdown": str}`` (module docstring)."""
+    """``{"tables": {name: [row dicts]}, "markdown": str}`` (module docstring); ``settings``
+    in the experiment's order (tables follow it), ``describe`` a setting name's parameters
+    (the noise sweep's component, multiplier, controller …) added to its rows."""
     recs = records(runs)
-    order = {s: i for i, s in enumerate(_order(name, config))}
+    order = {s: i for i, s in enumerate(settings)}
     rows_order = {r: i for i, r in enumerate(config["rows"])}
     fus_order = {f: i for i, f in enumerate(config["fusions"])}
     by: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
@@ -82,10 +82,8 @@ def summarize(
     ):
         mine = by[(s, row, f)]
         t: dict[str, Any] = {"setting": s, "row": row, "fusion": f, "runs": len(mine)}
-        if name == "noise":
-            from evaluation.experiments.suite import parse_noise_setting
-
-            t.update(parse_noise_setting(s))
+        if describe is not None:
+            t.update(describe(s))
         for m in (*METRICS, "ate"):
             mean, ci, _ = mean_ci([x.get(m, float("nan")) for x in mine])
             t[m], t[f"{m}_ci"] = mean, ci
