@@ -191,9 +191,9 @@ def _compare(direct: Any, bag: Any) -> dict[str, Any]:
 def agreement(house: int, steps: int, image_size: int, noise: str, workdir: Path) -> dict[str, Any]:
     """Record an episode, map its bag, compare with the direct run; and the control: the
     bag mapped with the simulator's own odometry deltas instead of the differenced poses."""
+    from evaluation.ros_record import record_episode
     from semreg.online import OnlineRegionMapper
     from semreg.ros.mapping import bag_config, map_bag
-    from semreg.ros.record import record_episode
 
     t0 = time.perf_counter()
     rec = record_episode(workdir / f"bag_{noise}", house, steps, image_size=image_size, noise=noise)

@@ -19,7 +19,7 @@ A folder that already holds a run (or anything else) is refused unless ``overwri
 overwriting replaces only the files a previous run listed in its manifest.
 
 The demo is an evaluation-layer module: it runs the simulator's episodes through
-:mod:`evaluation.episodes` and draws with :mod:`evaluation.report`; the library
+:mod:`evaluation.episodes` and draws with :mod:`semreg.viz.report`; the library
 (:mod:`semreg`, :mod:`localization`) never imports :mod:`evaluation`, and ``semreg demo`` /
 ``semreg map`` (:mod:`semreg.online.cli`, the command layer) call it.
 """
@@ -68,8 +68,8 @@ class DemoResult:
 
 def write_episode_outputs(result: Any, out_dir: Path, tag: str) -> list[Path]:
     """Figures, the run file and the result JSON of one episode; returns the paths."""
-    from evaluation import report
     from evaluation.episodes import gt_on_frame
+    from semreg.viz import report
 
     rmap = result.region_map
     gt, _ = gt_on_frame(result.house, rmap.frame)
@@ -158,10 +158,10 @@ def _run_demo(
     progress: ProgressFn | None,
     rerun: bool = False,
 ) -> DemoResult:
-    from evaluation import report
     from evaluation.episodes import run_episode
     from semreg.online.config import OnlineConfig
     from semreg.online.mapper import load_classifier
+    from semreg.viz import report
 
     t0 = time.perf_counter()
     d = prepare_out_dir(out_dir, overwrite)
@@ -238,8 +238,8 @@ def run_map(
     """One mapping episode (what ``semreg map`` runs): writes the same files as one demo
     run (tag ``map``) plus ``metrics.md/json``, ``config.json`` and the manifest;
     ``rerun`` (a ``.rrd`` path or ``"spawn"``) logs every step to rerun."""
-    from evaluation import report
     from evaluation.episodes import run_episode
+    from semreg.viz import report
 
     t0 = time.perf_counter()
     if rerun is not None:

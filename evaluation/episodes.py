@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from localization.presets import SIM_NOISE_SENSOR
+from localization.trajectory import pose_error_metrics
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError, PipelineError
 from semreg.geometry import GridFrame
@@ -415,28 +416,6 @@ def coverage_of(rmap: RegionMap, house: Any) -> float:
     _, nav = gt_on_frame(house, rmap.frame)
     n = int(nav.sum())
     return float((rmap.explored & nav).sum()) / n if n else 0.0
-
-
-def pose_error_metrics(trajectories: Mapping[str, NDArray[np.float64]]) -> dict[str, float]:
-    """Pose errors of the mapping pose (``ate``, ``ate_aligned``, ``rpe``, ``rpe_rot``) and of
-    dead reckoning (same names + ``_dead_reckoning``) against ground truth, via
-    :mod:`localization.trajectory`: ATE = translation RMSE (m) without alignment (the frames
-    share the start pose) and with SE(2) alignment; RPE = per-step translation RMSE (m) and
-    rotation RMSE (rad). Empty without a ground-truth trajectory."""
-    from localization import trajectory as T
-
-    gt = trajectories.get("ground_truth")
-    if gt is None or len(gt) < 2:
-        return {}
-    out: dict[str, float] = {}
-    for name, key in (("estimate", ""), ("dead_reckoning", "_dead_reckoning")):
-        est = trajectories[name]
-        out[f"ate{key}"] = T.ate(est, gt, align=False).rmse
-        out[f"ate_aligned{key}"] = T.ate(est, gt, align=True).rmse
-        r = T.rpe(est, gt)
-        out[f"rpe{key}"] = r.trans_rmse
-        out[f"rpe_rot{key}"] = r.rot_rmse
-    return out
 
 
 def result_from_json(path: str | Path) -> dict[str, Any]:

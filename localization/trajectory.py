@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -198,3 +199,23 @@ def rpe(est: ArrayLike, ref: ArrayLike, delta: float = 1, unit: str = "frames") 
     return RpeResult(
         float(np.sqrt(np.mean(t**2))), float(np.sqrt(np.mean(err[:, 2] ** 2))), pairs, t
     )
+
+
+def pose_error_metrics(trajectories: Mapping[str, NDArray[np.float64]]) -> dict[str, float]:
+    """Pose errors of a run's ``estimate`` (``ate``, ``ate_aligned``, ``rpe``, ``rpe_rot``)
+    and ``dead_reckoning`` (same names + ``_dead_reckoning``), each (N, 3) world poses,
+    against ``ground_truth``: ATE = translation RMSE (m) without alignment (the frames share
+    the start pose) and with SE(2) alignment; RPE = per-step translation RMSE (m) and
+    rotation RMSE (rad). Empty without a ground-truth trajectory."""
+    gt = trajectories.get("ground_truth")
+    if gt is None or len(gt) < 2:
+        return {}
+    out: dict[str, float] = {}
+    for name, key in (("estimate", ""), ("dead_reckoning", "_dead_reckoning")):
+        est = trajectories[name]
+        out[f"ate{key}"] = ate(est, gt, align=False).rmse
+        out[f"ate_aligned{key}"] = ate(est, gt, align=True).rmse
+        r = rpe(est, gt)
+        out[f"rpe{key}"] = r.trans_rmse
+        out[f"rpe_rot{key}"] = r.rot_rmse
+    return out

@@ -57,7 +57,7 @@ class FusionComparison:
 
     def table(self) -> str:
         """Markdown table of the rows."""
-        from evaluation.report import markdown_table
+        from semreg.viz.report import markdown_table
 
         cols = (
             ("variant", "variant", "{}"),

@@ -284,7 +284,7 @@ def figures(
     """PNGs under ``folder/figures``: calibration curves (reliability pooled over runs) per
     setting; maps side by side (first run holding label grids); for ``noise``, accuracy vs
     multiplier per localisation mode."""
-    from evaluation.report import _plt, _savefig
+    from semreg.viz.report import _plt, _savefig
 
     plt = _plt()
     out_dir = folder / "figures"
@@ -326,9 +326,9 @@ def figures(
 
 
 def _maps_figure(npz: Path, path: Path) -> Path:
-    from evaluation.report import _plt, _savefig, crop_box
     from semreg._io import load_npz_checked
     from semreg.labels import LABEL_COLORS, NO_LABEL_COLOR
+    from semreg.viz.report import _plt, _savefig, crop_box
 
     plt = _plt()
     d = load_npz_checked(npz)
@@ -362,7 +362,7 @@ def _maps_figure(npz: Path, path: Path) -> Path:
 def _noise_figures(
     table: Sequence[Mapping[str, Any]], config: Mapping[str, Any], out_dir: Path
 ) -> list[Path]:
-    from evaluation.report import _plt, _savefig
+    from semreg.viz.report import _plt, _savefig
 
     plt = _plt()
     row, fusion = config["rows"][0], config["fusions"][0]

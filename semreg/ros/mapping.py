@@ -209,9 +209,9 @@ def map_bag(
 def _write_outputs(
     mapper: Any, reader: BagReader, d: Path, frames: int, wall: float, extra: list[Path]
 ) -> tuple[list[Path], dict[str, Any]]:
-    from evaluation import report
     from localization.trajectory import write_tum
     from semreg.maps.io import export_region_png, export_ros_map
+    from semreg.viz import report
 
     rmap = mapper.region_map()
     trajectories = mapper.trajectories.as_arrays()
@@ -240,7 +240,7 @@ def _write_outputs(
         "ms_per_step": {k: 1e3 * v / max(frames, 1) for k, v in mapper.timings.items()},
     }
     if "ground_truth" in trajectories:
-        from evaluation.episodes import pose_error_metrics
+        from localization.trajectory import pose_error_metrics
 
         summary["pose_errors"] = pose_error_metrics(trajectories)
     atomic_write_json(d / "map.json", summary)

@@ -114,7 +114,7 @@ def record(
     (/ground_truth/pose), readable by Foxglove, RViz and `semreg map --bag`."""
     from tqdm import tqdm
 
-    from semreg.ros.record import record_episode
+    from evaluation.ros_record import record_episode
 
     with tqdm(total=steps, desc=f"record house {house_seed}", unit="step") as bar:
 

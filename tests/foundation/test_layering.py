@@ -11,10 +11,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("semreg", "localization", "evaluation")
-#: Modules that run whole episodes or draw the evaluation figures from inside ``semreg``:
-#: recording a simulated episode as a bag, and a bag run's figures and pose errors
-#: (docs/ARCHITECTURE.md). Listed so that no other library module joins them.
-EVALUATION_USERS = {"semreg.ros.record", "semreg.ros.mapping"}
+#: Library modules allowed to import ``evaluation``: none (docs/ARCHITECTURE.md).
+EVALUATION_USERS: set[str] = set()
 
 
 def _modules() -> dict[str, Path]:

@@ -35,7 +35,7 @@ def _needs_classifier() -> None:
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> Any:
     _needs_classifier()
-    from semreg.ros.record import record_episode
+    from evaluation.ros_record import record_episode
 
     out = tmp_path_factory.mktemp("rec") / "bag"
     return record_episode(out, HOUSE, STEPS, image_size=SIZE, noise=NOISE)

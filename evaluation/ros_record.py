@@ -6,8 +6,8 @@ observation with :class:`~semreg.ros.writer.BagWriter`: colour, depth registered
 camera info, the reported odometry (``reported_pose``, odom → base_link) and the true pose on
 its own topic. The bag replays in Foxglove or RViz and maps again with ``semreg map --bag``.
 
-Like :mod:`evaluation.demo`, this module imports the simulator and the evaluation package
-inside its function: it runs an experiment, it is not on the inference path.
+It runs a whole simulated episode, so it lives with the experiments (the library packages
+never import ``evaluation``); the ``ros`` extra provides the writer.
 """
 
 from __future__ import annotations
