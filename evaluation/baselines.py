@@ -30,7 +30,8 @@ from evaluation.episodes import (
 )
 from semreg.errors import ConfigError
 from semreg.labels import LABEL_TO_ID, NUM_CLASSES
-from semreg.online.mapper import RegionClassifierLike, RegionMap
+from semreg.online.components import RegionClassifierLike
+from semreg.online.mapper import RegionMap
 
 #: Object categories (the simulator's furniture vocabulary) that give a room away, and the
 #: region each implies. Deliberately ambiguous ones (sink, fridge, plant, chair, cabinet,

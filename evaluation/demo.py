@@ -159,8 +159,8 @@ def _run_demo(
     rerun: bool = False,
 ) -> DemoResult:
     from evaluation.episodes import run_episode
+    from semreg.online.components import load_classifier
     from semreg.online.config import OnlineConfig
-    from semreg.online.mapper import load_classifier
     from semreg.viz import report
 
     t0 = time.perf_counter()

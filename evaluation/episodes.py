@@ -36,8 +36,9 @@ from localization.trajectory import pose_error_metrics
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError, PipelineError
 from semreg.geometry import GridFrame
+from semreg.online.components import RegionClassifierLike
 from semreg.online.config import DEFAULT_EGO_KIND, OnlineConfig
-from semreg.online.mapper import MAPPER_STAGES, OnlineRegionMapper, RegionClassifierLike, RegionMap
+from semreg.online.mapper import MAPPER_STAGES, OnlineRegionMapper, RegionMap
 
 log = logging.getLogger(__name__)
 

@@ -23,7 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from evaluation.episodes import evaluate_region_map, gt_on_frame, run_episode
-from semreg.online.mapper import RegionClassifierLike, RegionMap, region_map_of
+from semreg.online.components import RegionClassifierLike
+from semreg.online.mapper import RegionMap, region_map_of
 
 #: name → (fusion, fusion_params) of the compared variants.
 DEFAULT_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -127,7 +128,7 @@ def compare_fusions(
     :data:`DEFAULT_VARIANTS`); ``sharpen`` lists the over-confidence exponents. Returns a
     :class:`FusionComparison`.
     """
-    from semreg.online.mapper import build_global_map
+    from semreg.online.components import build_global_map
 
     chosen = dict(DEFAULT_VARIANTS if variants is None else variants)
     egos: list[NDArray[np.float32]] = []

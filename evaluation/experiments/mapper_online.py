@@ -34,8 +34,9 @@ from evaluation.episodes import coverage_of, evaluate_region_map, evaluation_fra
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError
 from semreg.labels import NUM_CLASSES
+from semreg.online.components import build_global_map
 from semreg.online.config import OnlineConfig
-from semreg.online.mapper import build_global_map, region_map_of
+from semreg.online.mapper import region_map_of
 
 __all__ = ["ROWS", "MapperComparison", "compare_mappers", "summarize"]
 

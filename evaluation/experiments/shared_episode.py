@@ -145,7 +145,7 @@ class _Pose:
 
     def __init__(self, mode: str, noise: Any, online: Any, start: NDArray[np.float64]) -> None:
         from evaluation.episodes import sensor_localization_options
-        from semreg.online.mapper import localizer_factory
+        from semreg.online.components import localizer_factory
 
         self.mode = mode
         self.pose = start.copy()
@@ -214,9 +214,10 @@ def run_shared_episode(
     ``perturb(p, rng)`` replaces each frame's classifier distribution (fusion study).
     """
     from semreg.explore import Explorer, ExplorerConfig
+    from semreg.online.components import build_global_map
     from semreg.online.config import OnlineConfig
     from semreg.online.ego import ProjectionMapper, SceneLabelMapper
-    from semreg.online.mapper import build_global_map, region_map_of
+    from semreg.online.mapper import region_map_of
     from semreg.sim.env import Env, EnvConfig
     from semreg.sim.noise import NoiseConfig
 

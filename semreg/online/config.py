@@ -1,7 +1,7 @@
 """Configuration of the online pipeline: one pydantic model in sections, saved with every output.
 
 :class:`OnlineConfig` composes one section per stage (camera, classifier, ego mapper, global
-map, localisation, pipeline). Factories in :mod:`semreg.online.mapper` unpack it and build the
+map, localisation, pipeline). Factories in :mod:`semreg.online.components` unpack it and build the
 components with plain arguments; the config that was actually used (with derived values such
 as the image size filled in) is written next to every map file and every demo output.
 

@@ -10,9 +10,9 @@ import pytest
 
 from semreg.errors import ConfigError
 from semreg.geometry import Intrinsics, base_from_camera_matrix, base_to_ego_cell
+from semreg.online.components import build_ego_mapper, camera_intrinsics, localizer_factory
 from semreg.online.config import CameraConfig, OnlineConfig
 from semreg.online.ego import ProjectionMapper
-from semreg.online.mapper import build_ego_mapper, camera_intrinsics, localizer_factory
 
 CAM_H = 0.6
 K = Intrinsics(width=64, height=48, fx=41.0, fy=47.0, cx=27.3, cy=20.6)

@@ -178,8 +178,8 @@ def test_localisation_failure_falls_back_records_and_continues(
     m = OnlineRegionMapper(
         cfg,
         TinyClassifier(),
-        __import__("semreg.online.mapper", fromlist=["build_ego_mapper"]).build_ego_mapper(cfg),
-        __import__("semreg.online.mapper", fromlist=["x"]).build_global_map(cfg),
+        __import__("semreg.online.components", fromlist=["build_ego_mapper"]).build_ego_mapper(cfg),
+        __import__("semreg.online.components", fromlist=["x"]).build_global_map(cfg),
         localizer_factory=lambda pose: FlakyLocalizer(pose, {5, 9}, counter),
         initial_pose=stream48[0]["pose"],
     )
@@ -276,7 +276,7 @@ class CorrectingLocalizer:
 def test_pose_correction_refuses_keyframes_at_corrected_poses(
     stream48: list[dict[str, Any]],
 ) -> None:
-    from semreg.online.mapper import build_ego_mapper, build_global_map
+    from semreg.online.components import build_ego_mapper, build_global_map
 
     stream = stream48[:30]
     truth = np.stack([o["pose"] for o in stream])

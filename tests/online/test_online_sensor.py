@@ -25,7 +25,7 @@ def test_an_unknown_sensor_raises_config_error() -> None:
 def test_the_localiser_runs_the_preset_with_the_online_mode(sensor: str) -> None:
     pytest.importorskip("gtsam")
     from localization import LocalizerConfig
-    from semreg.online.mapper import localizer_factory
+    from semreg.online.components import localizer_factory
 
     cfg = OnlineConfig.build(localization={"mode": "icp", "sensor": sensor})
     loc = localizer_factory(cfg)((0.0, 0.0, 0.0))
@@ -35,7 +35,7 @@ def test_the_localiser_runs_the_preset_with_the_online_mode(sensor: str) -> None
 def test_options_override_the_preset_field_by_field() -> None:
     pytest.importorskip("gtsam")
     from localization import LocalizerConfig
-    from semreg.online.mapper import localizer_factory
+    from semreg.online.components import localizer_factory
 
     cfg = OnlineConfig.build(
         localization={"sensor": "commanded_motion", "options": {"loop": {"enabled": False}}}

@@ -19,7 +19,7 @@ from localization.graph.core import _Rows
 from localization.odometry import KissIcpOdometry
 from localization.pipeline import Localizer
 from semreg.online import OnlineConfig, OnlineRegionMapper
-from semreg.online.mapper import localizer_factory
+from semreg.online.components import localizer_factory
 
 __all__ = [
     "STREAM",
