@@ -86,6 +86,17 @@ class Baseline(str, Enum):
         raise ConfigError(f"unknown baseline {value!r}; expected one of {[m.value for m in cls]}")
 
 
+def room_label_evidence(label: int) -> NDArray[np.float32]:
+    """The room-label oracle's frame distribution (C,): one-hot on the true label of the
+    room the agent stands in; uniform outside every room (no evidence either way)."""
+    p = np.zeros(NUM_CLASSES, dtype=np.float32)
+    if 0 <= label < NUM_CLASSES:
+        p[label] = 1.0
+    else:
+        p[:] = 1.0 / NUM_CLASSES
+    return p
+
+
 def characteristic_region(category: str) -> int | None:
     """Region id implied by an object category (normalised: lower case, spaces → ``_``),
     or None for non-characteristic categories."""

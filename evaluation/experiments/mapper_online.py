@@ -27,13 +27,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from evaluation.baselines import ObjectSightings, object_oracle_map
+from evaluation.baselines import ObjectSightings, object_oracle_map, room_label_evidence
 from evaluation.episodes import coverage_of, evaluate_region_map, evaluation_frame, make_house
 from semreg._io import atomic_write_json
 from semreg.errors import ConfigError
-from semreg.labels import NUM_CLASSES
 from semreg.online.components import build_global_map
 from semreg.online.config import OnlineConfig
 from semreg.online.mapper import region_map_of
@@ -112,15 +110,6 @@ def summarize(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _onehot(label: int) -> NDArray[np.float32]:
-    p = np.zeros(NUM_CLASSES, dtype=np.float32)
-    if 0 <= label < NUM_CLASSES:
-        p[label] = 1.0
-    else:  # outside every room: no evidence either way
-        p[:] = 1.0 / NUM_CLASSES
-    return p
-
-
 def _run_house(
     house_seed: int,
     steps: int,
@@ -170,7 +159,7 @@ def _run_house(
         proba = np.asarray(classifier.predict_proba(obs["rgb"]), dtype=np.float32)
         room = int(house.label_at(pose[None, :2])[0])
         for r in mapped:
-            p = _onehot(room) if r == "room_label_oracle" else proba
+            p = room_label_evidence(room) if r == "room_label_oracle" else proba
             ego = mappers[r](obs["rgb"], depth, p)
             for f in fusions:
                 maps[(r, f)].integrate(ego, pose)

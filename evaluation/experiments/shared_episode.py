@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from evaluation.baselines import ObjectSightings, object_oracle_map
+from evaluation.baselines import ObjectSightings, object_oracle_map, room_label_evidence
 from evaluation.episodes import coverage_of, evaluate_region_map, evaluation_frame, make_house
 from evaluation.experiments.fusion_comparison import DEFAULT_VARIANTS, reliability
 from semreg.errors import ConfigError
@@ -129,15 +129,6 @@ def flipping_perturbation(confidence: float = 0.9, flip: float = 0.3) -> Perturb
         return out
 
     return perturb
-
-
-def _onehot(label: int) -> NDArray[np.float32]:
-    p = np.zeros(NUM_CLASSES, dtype=np.float32)
-    if 0 <= label < NUM_CLASSES:
-        p[label] = 1.0
-    else:  # outside every room: no evidence either way
-        p[:] = 1.0 / NUM_CLASSES
-    return p
 
 
 class _Pose:
@@ -281,7 +272,7 @@ def run_shared_episode(
         room = int(house.label_at(truth[-1][None, :2])[0])
         for r in mapped:
             if r == "room_label_oracle":
-                p = _onehot(room)
+                p = room_label_evidence(room)
             elif r == "scene_classifier":
                 p = models.scene.proba_from_pooled(pooled)
             else:
